@@ -1,0 +1,92 @@
+"""Tracking-controller gains from the mission's ``[controller]`` table.
+
+Owned by the control code (``onboard.indi``, ``onboard.smc``); parsed here so
+the mission file is validated completely on load.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ffcommon.tomlreader import TableReader
+
+
+@dataclass(frozen=True)
+class IndiGains:
+    """Gains of the INDI + flatness controller ([14]); diagonal entries, axes NED/FRD."""
+
+    k_x: np.ndarray
+    """Position gain K_x (1/s²)."""
+    k_v: np.ndarray
+    """Velocity gain K_v (1/s)."""
+    k_a: np.ndarray
+    """Acceleration gain K_a (dimensionless)."""
+    k_xi: np.ndarray
+    """Attitude-error gain K_ξ (1/s²)."""
+    k_omega: np.ndarray
+    """Body-rate gain K_Ω (1/s)."""
+    filter_cutoff_hz: float
+    """Cut-off of the second-order Butterworth filters on IMU and rotor speeds (Hz)."""
+    feedforward: bool
+    """Jerk/snap feed-forward (Ω_ref, Ω̇_ref) on; false is the ablation."""
+
+
+@dataclass(frozen=True)
+class SmcGains:
+    """Gains of the sliding-mode baseline (see ``onboard.smc``); diagonal entries."""
+
+    surface: np.ndarray
+    """λ: sliding-surface coefficients ``[λ0, λ1, λ2]`` on position error, velocity and acceleration (1/s³, 1/s², 1/s)."""
+    switching_gain: np.ndarray
+    """η: switching gain per axis (m/s⁴)."""
+    boundary_layer: float
+    """Width of the boundary layer that replaces sign(s) by a saturation (m/s³)."""
+    k_xi: np.ndarray
+    """Attitude gain of the inner loop (1/s²)."""
+    k_omega: np.ndarray
+    """Body-rate gain of the inner loop (1/s)."""
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """All tracking-controller settings."""
+
+    kind: str
+    """Controller the agent flies: ``"indi"`` or ``"smc"``."""
+    indi: IndiGains
+    """INDI gains."""
+    smc: SmcGains
+    """SMC gains."""
+
+
+def _diag(t: TableReader, key: str, default: list[float]) -> np.ndarray:
+    return t.vector(key, 3, default, minimum=0.0)
+
+
+def parse_controller(t: TableReader) -> ControllerConfig:
+    """Parse ``[controller]``, ``[controller.indi]`` and ``[controller.smc]``."""
+    kind = t.str("kind", "indi", choices=("indi", "smc"))
+    it = t.table_reader("indi", required=False)
+    indi = IndiGains(
+        k_x=_diag(it, "k_x", [18.0, 18.0, 13.5]),
+        k_v=_diag(it, "k_v", [7.8, 7.8, 5.9]),
+        k_a=_diag(it, "k_a", [0.5, 0.5, 0.3]),
+        k_xi=_diag(it, "k_xi", [175.0, 175.0, 82.0]),
+        k_omega=_diag(it, "k_omega", [19.0, 19.5, 19.2]),
+        filter_cutoff_hz=it.float("filter_cutoff_hz", 30.0, positive=True),
+        feedforward=it.bool("feedforward", True),
+    )
+    it.finish()
+    st = t.table_reader("smc", required=False)
+    smc = SmcGains(
+        surface=st.vector("surface", 3, [27.0, 27.0, 9.0], minimum=0.0),
+        switching_gain=_diag(st, "switching_gain", [5.0, 5.0, 5.0]),
+        boundary_layer=st.float("boundary_layer", 0.5, positive=True),
+        k_xi=_diag(st, "k_xi", [175.0, 175.0, 82.0]),
+        k_omega=_diag(st, "k_omega", [19.0, 19.5, 19.2]),
+    )
+    st.finish()
+    t.finish()
+    return ControllerConfig(kind=kind, indi=indi, smc=smc)

@@ -1,0 +1,1 @@
+"""Ground station: mission planning (MIQP minimum snap), MAVLink client, ``gcs`` CLI, reports."""
