@@ -1,0 +1,378 @@
+"""The phase state machine of one agent (ARCHITECTURE.md "Phases").
+
+idle → armed → take-off → hover → formation (own uploaded trajectory) →
+mission (leader: uploaded trajectory; follower: observer estimate + its
+formation offset) → hover at target → landing → armed → idle.
+
+Pure logic, no I/O: the agent feeds it commands (from the GCS link), the
+time, the measured position and link health, and asks it for the
+reference the controller must track. Failsafes (GCS link loss, observer
+not converged, geofence) are decided here too, so they are unit-testable
+and identical in every harness.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from ffcommon.polynomial import PiecewisePolynomial
+from ffcommon.reference import ReferenceSample
+from ffcommon.trajfile import TrajectoryFile
+
+
+class Phase(IntEnum):
+    """Phases, with the numbers reported as HEARTBEAT ``custom_mode``."""
+
+    IDLE = 0
+    """Disarmed on the ground, rotors stopped."""
+    ARMED = 1
+    """Armed on the ground, rotors idling."""
+    TAKEOFF = 2
+    """Climbing to the take-off altitude."""
+    HOVER = 3
+    """Holding a point (after take-off, on a hold command, or a failsafe hold)."""
+    FORMATION = 4
+    """Flying the vehicle's own formation-phase trajectory."""
+    MISSION = 5
+    """Leader: its mission trajectory; follower: observer estimate + formation offset."""
+    HOVER_TARGET = 6
+    """Hovering at the target after the mission phase."""
+    LANDING = 7
+    """Descending to the ground."""
+
+
+class Drive(IntEnum):
+    """What the controller must do this period."""
+
+    OFF = 0
+    """Rotors stopped (disarmed)."""
+    IDLE = 1
+    """Rotors at idle (armed, on the ground)."""
+    FLY = 2
+    """Track the reference."""
+
+
+class FailsafeAction(IntEnum):
+    """What a failsafe does."""
+
+    CONTINUE = 0
+    """Keep flying the loaded plan, then hover."""
+    HOLD = 1
+    """Hold the current position."""
+    LAND = 2
+    """Land where it is."""
+    HOLD_THEN_LAND = 3
+    """Hold, then land after ``hold_then_land_s``."""
+
+
+@dataclass(frozen=True)
+class FailsafeSettings:
+    """Failsafe configuration of one agent (also exposed as parameters)."""
+
+    gcs_loss_timeout_s: float = 3.0
+    """No GCS heartbeat for this long (vehicle time, s) means the GCS link is lost."""
+    gcs_loss_action: FailsafeAction = FailsafeAction.CONTINUE
+    """What to do on GCS link loss while airborne."""
+    observer_loss_action: FailsafeAction = FailsafeAction.HOLD_THEN_LAND
+    """What a follower does when its observer reports "not converged" in the mission phase."""
+    hold_then_land_s: float = 5.0
+    """Hold time (s) before landing, for HOLD_THEN_LAND."""
+    geofence_min_m: tuple[float, float, float] = (-1e9, -1e9, -1e9)
+    """Lower corner of the geofence, NED (m)."""
+    geofence_max_m: tuple[float, float, float] = (1e9, 1e9, 1e9)
+    """Upper corner of the geofence, NED (m)."""
+    geofence_action: FailsafeAction = FailsafeAction.HOLD
+    """What to do when the measured position leaves the geofence."""
+    land_speed_m_s: float = 0.6
+    """Descent speed of a landing (m/s)."""
+    disarm_after_touchdown_s: float = 1.0
+    """Time on the ground after a landing before disarming (s)."""
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """The outcome of a command: accepted, or refused with a reason."""
+
+    accepted: bool
+    """Whether the command took effect."""
+    reason: str = ""
+    """Why it was refused (or a note when accepted)."""
+
+
+_AIRBORNE = (Phase.TAKEOFF, Phase.HOVER, Phase.FORMATION, Phase.MISSION, Phase.HOVER_TARGET, Phase.LANDING)
+
+
+def rest_to_rest(start_time_s: float, duration_s: float, p0: np.ndarray, p1: np.ndarray,
+                 yaw0: float, yaw1: float) -> PiecewisePolynomial:
+    """A degree-7 rest-to-rest move (velocity, acceleration, jerk zero at both ends).
+
+    s(τ) = 35τ⁴ − 84τ⁵ + 70τ⁶ − 20τ⁷; axes x, y, z (m) and ψ (rad).
+    """
+    shape = np.array([0.0, 0.0, 0.0, 0.0, 35.0, -84.0, 70.0, -20.0])
+    a = np.concatenate((np.asarray(p0, dtype=float), [yaw0]))
+    b = np.concatenate((np.asarray(p1, dtype=float), [yaw1]))
+    coeffs = np.zeros((1, 4, 8))
+    coeffs[0] = np.outer(b - a, shape)
+    coeffs[0, :, 0] += a
+    return PiecewisePolynomial(start_time_s, np.array([max(duration_s, 1e-3)]), coeffs, "monomial")
+
+
+def sample_polynomial(poly: PiecewisePolynomial, t: float) -> ReferenceSample:
+    """A 4-axis (x, y, z, ψ) polynomial as a reference sample at absolute time ``t``."""
+    v = poly.evaluate(t, 4)
+    return ReferenceSample(t, v[:, :3].copy(), v[:3, 3].copy())
+
+
+class PhaseMachine:
+    """Phases and failsafes of one agent.
+
+    Parameters
+    ----------
+    vehicle_id
+        System id.
+    is_leader
+        Whether this vehicle leads (flies its mission trajectory itself).
+    formation_offset
+        δσ = [dx, dy, dz, dψ] of this vehicle (m NED, rad).
+    climb_time_s
+        Duration of a take-off climb (s).
+    failsafe
+        Failsafe settings.
+    """
+
+    def __init__(self, vehicle_id: int, is_leader: bool, formation_offset: np.ndarray, climb_time_s: float,
+                 failsafe: FailsafeSettings | None = None) -> None:
+        self.vehicle_id = vehicle_id
+        self.is_leader = is_leader
+        self.formation_offset = np.asarray(formation_offset, dtype=float).reshape(4)
+        self.climb_time_s = climb_time_s
+        self.failsafe = failsafe if failsafe is not None else FailsafeSettings()
+        self.phase = Phase.IDLE
+        self._profile: PiecewisePolynomial | None = None  # take-off / landing / phase trajectory
+        self._hold: ReferenceSample | None = None
+        self._staged: dict[str, TrajectoryFile] = {}
+        self._pending: dict[str, tuple[float, float]] = {}  # phase -> (start time, follower duration)
+        self._mission_end_s = np.inf
+        self._last_ref: ReferenceSample | None = None
+        self._touchdown_s: float | None = None
+        self._land_at_s: float | None = None
+        self._gcs_lost = False
+        self.failsafe_reason = ""
+        self.events: list[str] = []
+
+    # -- commands ------------------------------------------------------------
+    def arm(self, now: float) -> CommandResult:
+        """Arm on the ground."""
+        if self.phase == Phase.ARMED:
+            return CommandResult(True, "already armed")
+        if self.phase != Phase.IDLE:
+            return CommandResult(False, f"cannot arm in phase {self.phase.name}")
+        return self._enter(Phase.ARMED, now)
+
+    def disarm(self, now: float, force: bool = False) -> CommandResult:
+        """Disarm; in flight only with ``force`` (a kill switch)."""
+        if self.phase in _AIRBORNE and not force:
+            return CommandResult(False, f"refusing to disarm in flight (phase {self.phase.name}); land first")
+        self._profile, self._pending = None, {}
+        return self._enter(Phase.IDLE, now)
+
+    def takeoff(self, now: float, position: np.ndarray, yaw: float, altitude_m: float) -> CommandResult:
+        """Climb from ``position`` to ``altitude_m`` above ground, then hover."""
+        if self.phase != Phase.ARMED:
+            return CommandResult(False, f"take-off needs phase ARMED, not {self.phase.name}")
+        if not altitude_m > 0.2:
+            return CommandResult(False, f"take-off altitude {altitude_m} m is too low")
+        p0 = np.asarray(position, dtype=float)
+        p1 = np.array([p0[0], p0[1], -altitude_m])
+        self._profile = rest_to_rest(now, self.climb_time_s, p0, p1, yaw, yaw)
+        return self._enter(Phase.TAKEOFF, now)
+
+    def land(self, now: float, reason: str = "") -> CommandResult:
+        """Descend where the vehicle is and disarm on the ground."""
+        if self.phase not in _AIRBORNE:
+            return CommandResult(False, f"not flying (phase {self.phase.name})")
+        if self.phase == Phase.LANDING:
+            return CommandResult(True, "already landing")
+        ref = self._current_reference(now)
+        p0 = ref.position[0].copy()
+        p1 = np.array([p0[0], p0[1], 0.05])  # aim slightly below ground so contact is certain
+        duration = max(abs(p1[2] - p0[2]) / self.failsafe.land_speed_m_s, 1.0)
+        self._profile = rest_to_rest(now, duration, p0, p1, float(ref.yaw[0]), float(ref.yaw[0]))
+        self._pending = {}
+        self._land_at_s = None
+        return self._enter(Phase.LANDING, now, reason)
+
+    def hold(self, now: float, reason: str = "") -> CommandResult:
+        """Hold the current reference point."""
+        if self.phase not in _AIRBORNE or self.phase == Phase.LANDING:
+            return CommandResult(False, f"cannot hold in phase {self.phase.name}")
+        ref = self._current_reference(now)
+        self._hold = ReferenceSample.hover(now, ref.position[0], float(ref.yaw[0]))
+        self._profile, self._pending = None, {}
+        return self._enter(Phase.HOVER, now, reason)
+
+    def stage(self, traj: TrajectoryFile) -> CommandResult:
+        """Keep a checked trajectory file until a start command flies it."""
+        if traj.vehicle_id != self.vehicle_id:
+            return CommandResult(False, f"file is for vehicle {traj.vehicle_id}")
+        if traj.phase == "mission" and not self.is_leader:
+            return CommandResult(False, "followers fly the observer in the mission phase, not a file")
+        self._staged[traj.phase] = traj
+        return CommandResult(True, f"{traj.phase} trajectory staged ({traj.polynomial.n_segments} segments)")
+
+    def staged(self, phase: str) -> TrajectoryFile | None:
+        """The staged file of ``phase``, if any."""
+        return self._staged.get(phase)
+
+    def start(self, phase: str, start_time_s: float, now: float, follower_duration_s: float = 0.0) -> CommandResult:
+        """Schedule a phase at absolute vehicle time ``start_time_s``.
+
+        ``follower_duration_s`` is the mission-phase length a follower flies
+        on its observer before hovering at the target.
+        """
+        if phase not in ("formation", "mission"):
+            return CommandResult(False, f"unknown phase {phase!r}")
+        if start_time_s < now:
+            return CommandResult(False, f"start time {start_time_s:.3f} s is in the past (now {now:.3f} s)")
+        if self.phase not in (Phase.TAKEOFF, Phase.HOVER, Phase.FORMATION):
+            return CommandResult(False, f"cannot schedule the {phase} phase in phase {self.phase.name}")
+        needs_file = phase == "formation" or self.is_leader
+        if needs_file and phase not in self._staged:
+            return CommandResult(False, f"no valid {phase} trajectory staged")
+        if not needs_file and not follower_duration_s > 0.0:
+            return CommandResult(False, "a follower's mission start needs its duration")
+        self._pending[phase] = (start_time_s, follower_duration_s)
+        return CommandResult(True, f"{phase} phase at t = {start_time_s:.3f} s")
+
+    # -- per period ------------------------------------------------------------
+    def tick(self, now: float, measured_position: np.ndarray, *, gcs_alive: bool, observer_ok: bool) -> None:
+        """Advance transitions and failsafes to time ``now``; new messages go to :attr:`events`."""
+        pos = np.asarray(measured_position, dtype=float)
+        for phase, (t0, dur) in sorted(self._pending.items(), key=lambda kv: kv[1][0]):
+            if now >= t0:
+                del self._pending[phase]
+                self._begin(phase, t0, dur, now)
+        if self.phase == Phase.TAKEOFF and self._profile is not None and now >= self._profile.end_time_s:
+            self._hold = sample_polynomial(self._profile, now)
+            self._hold = ReferenceSample.hover(now, self._hold.position[0], float(self._hold.yaw[0]))
+            self._profile = None
+            self._enter(Phase.HOVER, now)
+        elif self.phase == Phase.FORMATION and self._profile is not None and now >= self._profile.end_time_s:
+            pass  # hold the end point until the mission phase begins
+        elif self.phase == Phase.MISSION and now >= self._mission_end_s:
+            ref = self._current_reference(now)
+            self._hold = ReferenceSample.hover(now, ref.position[0], float(ref.yaw[0]))
+            self._profile = None
+            self._enter(Phase.HOVER_TARGET, now)
+        elif self.phase == Phase.LANDING and self._profile is not None and now >= self._profile.end_time_s:
+            if self._touchdown_s is None:
+                self._touchdown_s = now
+            if now - self._touchdown_s >= self.failsafe.disarm_after_touchdown_s:
+                self._profile, self._touchdown_s = None, None
+                self._enter(Phase.IDLE, now, "landed")
+        self._failsafes(now, pos, gcs_alive, observer_ok)
+
+    def _failsafes(self, now: float, pos: np.ndarray, gcs_alive: bool, observer_ok: bool) -> None:
+        fs = self.failsafe
+        flying = self.phase in _AIRBORNE and self.phase != Phase.LANDING
+        if self._land_at_s is not None and now >= self._land_at_s and flying:
+            self._land_at_s = None
+            self.land(now, "failsafe: hold time over, landing")
+            return
+        if flying and (np.any(pos < np.asarray(fs.geofence_min_m)) or np.any(pos > np.asarray(fs.geofence_max_m))):
+            self._act(fs.geofence_action, now, f"failsafe: geofence breach at {np.round(pos, 2).tolist()}")
+            return
+        if not gcs_alive and flying and not self._gcs_lost:
+            self._gcs_lost = True
+            self._act(fs.gcs_loss_action, now, "failsafe: GCS link lost")
+        elif gcs_alive and self._gcs_lost:
+            self._gcs_lost = False
+            self.events.append("GCS link back")
+        if self.phase == Phase.MISSION and not self.is_leader and not observer_ok:
+            self._act(fs.observer_loss_action, now, "failsafe: observer not converged / neighbours lost")
+
+    def _act(self, action: FailsafeAction, now: float, reason: str) -> None:
+        self.failsafe_reason = reason
+        if action == FailsafeAction.CONTINUE:
+            self.events.append(reason + ": continuing the loaded plan")
+        elif action == FailsafeAction.HOLD:
+            self.hold(now, reason + ": holding")
+        elif action == FailsafeAction.LAND:
+            self.land(now, reason + ": landing")
+        else:
+            self.hold(now, reason + f": holding, landing in {self.failsafe.hold_then_land_s:g} s")
+            self._land_at_s = now + self.failsafe.hold_then_land_s
+
+    def _begin(self, phase: str, t0: float, duration: float, now: float) -> None:
+        if phase == "formation":
+            traj = self._staged["formation"]
+            self._profile = traj.polynomial.shifted(t0 + traj.polynomial.start_time_s)
+            self._enter(Phase.FORMATION, now)
+        elif self.is_leader:
+            traj = self._staged["mission"]
+            self._profile = traj.polynomial.shifted(t0 + traj.polynomial.start_time_s)
+            self._mission_end_s = self._profile.end_time_s
+            self._enter(Phase.MISSION, now)
+        else:
+            self._profile = None
+            self._mission_end_s = t0 + duration
+            self._enter(Phase.MISSION, now, "following the observer")
+
+    def _enter(self, phase: Phase, now: float, note: str = "") -> CommandResult:
+        old = self.phase
+        self.phase = phase
+        if phase != Phase.LANDING:
+            self._touchdown_s = None
+        msg = f"phase {old.name} -> {phase.name} at t = {now:.3f} s" + (f" ({note})" if note else "")
+        self.events.append(msg)
+        return CommandResult(True, msg)
+
+    # -- reference ------------------------------------------------------------
+    @property
+    def airborne(self) -> bool:
+        """Whether the vehicle is (meant to be) in the air."""
+        return self.phase in _AIRBORNE
+
+    @property
+    def follows_observer(self) -> bool:
+        """Whether the reference comes from the observer now."""
+        return self.phase == Phase.MISSION and not self.is_leader
+
+    def drive(self) -> Drive:
+        """What the controller must do."""
+        if self.phase == Phase.IDLE:
+            return Drive.OFF
+        if self.phase == Phase.ARMED:
+            return Drive.IDLE
+        return Drive.FLY
+
+    def reference(self, now: float, leader_estimate: ReferenceSample | None = None) -> ReferenceSample | None:
+        """The reference to track at ``now`` (None when not flying).
+
+        A follower in the mission phase tracks ``leader_estimate`` + δσ; if
+        no estimate is given it holds its last reference.
+        """
+        if self.phase in (Phase.IDLE, Phase.ARMED):
+            self._last_ref = None
+            return None
+        if self.follows_observer:
+            if leader_estimate is not None:
+                ref = leader_estimate.offset(self.formation_offset[:3], float(self.formation_offset[3]))
+                self._last_ref = ReferenceSample(now, ref.position, ref.yaw)
+            elif self._last_ref is None:
+                self._last_ref = ReferenceSample.hover(now, np.zeros(3))
+            return self._last_ref
+        self._last_ref = self._current_reference(now)
+        return self._last_ref
+
+    def _current_reference(self, now: float) -> ReferenceSample:
+        if self._profile is not None and self.phase in (Phase.TAKEOFF, Phase.FORMATION, Phase.MISSION, Phase.LANDING):
+            return sample_polynomial(self._profile, now)
+        if self._hold is not None and self.phase in (Phase.HOVER, Phase.HOVER_TARGET):
+            return ReferenceSample(now, self._hold.position, self._hold.yaw)
+        if self._last_ref is not None:
+            return ReferenceSample.hover(now, self._last_ref.position[0], float(self._last_ref.yaw[0]))
+        return ReferenceSample.hover(now, np.zeros(3))
