@@ -1,0 +1,260 @@
+"""The HIL wire codec is byte-exact with pymavlink and survives garbage."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.generator import mavcrc, mavgen
+
+from ffcommon import hilwire
+from ffcommon.measurement import Measurement
+
+# ESC_STATUS (291) is still marked work-in-progress upstream, so pymavlink's
+# generated dialects leave it out. The definition below is the one from
+# mavlink/mavlink common.xml; the test generates a pymavlink dialect from it.
+ESC_STATUS_XML = """<?xml version="1.0"?>
+<mavlink>
+  <version>3</version>
+  <dialect>0</dialect>
+  <messages>
+    <message id="291" name="ESC_STATUS">
+      <description>ESC information for higher rate streaming.</description>
+      <field type="uint8_t" name="index">Index of the first ESC in this message.</field>
+      <field type="uint64_t" name="time_usec" units="us">Timestamp.</field>
+      <field type="int32_t[4]" name="rpm" units="rpm">Reported motor RPM from each ESC.</field>
+      <field type="float[4]" name="voltage" units="V">Voltage measured from each ESC.</field>
+      <field type="float[4]" name="current" units="A">Current measured from each ESC.</field>
+    </message>
+  </messages>
+</mavlink>
+"""
+
+
+@pytest.fixture(scope="module")
+def esc_dialect(tmp_path_factory: pytest.TempPathFactory):
+    d = tmp_path_factory.mktemp("escdialect")
+    xml = d / "esc.xml"
+    xml.write_text(ESC_STATUS_XML)
+    out = d / "escdialect.py"
+    assert mavgen.mavgen(mavgen.Opts(str(out), wire_protocol="2.0", validate=False), [str(xml)])
+    spec = importlib.util.spec_from_file_location("escdialect", out)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["escdialect"] = mod
+    spec.loader.exec_module(mod)
+    yield mod
+    del sys.modules["escdialect"]
+
+
+def _measurement(rng: np.random.Generator) -> Measurement:
+    q = rng.normal(size=4)
+    return Measurement(
+        time_s=1.0,
+        accel_frd=rng.normal(0.0, 2.0, 3) + np.array([0.0, 0.0, -9.8]),
+        gyro_frd=rng.normal(0.0, 0.5, 3),
+        position_ned=rng.uniform(-40.0, 40.0, 3),
+        velocity_ned=rng.normal(0.0, 3.0, 3),
+        quaternion=q / np.linalg.norm(q),
+        rotor_speeds_rad_s=rng.uniform(100.0, 825.0, 4),
+    )
+
+
+def _pack(msg, mav) -> bytes:
+    """pymavlink's frame; its ``send`` (not ``pack``) advances the sequence number."""
+    out = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return bytes(out)
+
+
+def _split(datagram: bytes) -> list[bytes]:
+    """Unsigned MAVLink 2 frames of a datagram, by their length bytes."""
+    out, pos = [], 0
+    while pos < len(datagram):
+        end = pos + 12 + datagram[pos + 1]
+        out.append(datagram[pos:end])
+        pos = end
+    return out
+
+
+def _f32(x: np.ndarray) -> np.ndarray:
+    return np.asarray(x, dtype=np.float32).astype(float)
+
+
+def test_crc_matches_pymavlink_x25() -> None:
+    rng = np.random.default_rng(1)
+    for n in (0, 1, 7, 64, 255, 300):
+        data = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        ref = mavcrc.x25crc(data)
+        assert hilwire.x25_crc(data) == ref.crc
+        ref.accumulate(bytes([108]))
+        assert hilwire.x25_crc(data, 108) == ref.crc
+
+
+def test_message_layouts_match_pymavlink() -> None:
+    pairs = [(hilwire.HEARTBEAT, mavlink2.MAVLink_heartbeat_message),
+             (hilwire.HIL_ACTUATOR_CONTROLS, mavlink2.MAVLink_hil_actuator_controls_message),
+             (hilwire.HIL_SENSOR, mavlink2.MAVLink_hil_sensor_message),
+             (hilwire.HIL_STATE_QUATERNION, mavlink2.MAVLink_hil_state_quaternion_message),
+             (hilwire.ODOMETRY, mavlink2.MAVLink_odometry_message)]
+    for spec, cls in pairs:
+        assert (spec.msg_id, spec.crc_extra, spec.length) == (cls.id, cls.crc_extra, cls.unpacker.size), spec.name
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sensor_datagram_is_byte_exact_with_pymavlink(seed: int, esc_dialect) -> None:
+    rng = np.random.default_rng(seed)
+    m = _measurement(rng)
+    t_us = 123_456_000 + seed
+    enc = hilwire.SensorFrameEncoder(system_id=4)
+    ours = enc.encode(t_us, m, heartbeat=True, state_quaternion=True, armed=True)
+
+    ref = mavlink2.MAVLink(None, srcSystem=4, srcComponent=hilwire.MAV_COMP_ID_AUTOPILOT1)
+    esc = esc_dialect.MAVLink(None, srcSystem=4, srcComponent=hilwire.MAV_COMP_ID_AUTOPILOT1)
+    acc, gyro, pos, vel, q = (m.accel_frd.tolist(), m.gyro_frd.tolist(), m.position_ned.tolist(),
+                              m.velocity_ned.tolist(), m.quaternion.tolist())
+    parts = [_pack(ref.heartbeat_encode(2, 0, 32 | 128, 0, 4, 3), ref)]
+    # HIL_STATE_QUATERNION from the same flat-earth conversion the encoder documents
+    o = hilwire.GeodeticOrigin()
+    dlat = 180.0 / (math.pi * 6378137.0)
+    lat = int(round((o.latitude_deg + pos[0] * dlat) * 1e7))
+    lon = int(round((o.longitude_deg + pos[1] * dlat / math.cos(math.radians(o.latitude_deg))) * 1e7))
+    alt = int(round((o.altitude_m - pos[2]) * 1000.0))
+    sp = int(round(100.0 * math.sqrt(sum(v * v for v in vel))))
+    mg = 1000.0 / 9.80665
+    parts.append(_pack(ref.hil_state_quaternion_encode(t_us, q, *gyro, lat, lon, alt, *[int(round(100 * v)) for v in vel],
+                                                       sp, sp, *[int(round(a * mg)) for a in acc]), ref))
+    esc.seq = ref.seq
+    rpm = [int(round(w * 60.0 / (2.0 * math.pi))) for w in m.rotor_speeds_rad_s]
+    parts.append(_pack(esc.esc_status_encode(0, t_us, rpm, [0.0] * 4, [0.0] * 4), esc))
+    ref.seq = esc.seq
+    cov = [math.nan] + [0.0] * 20
+    parts.append(_pack(ref.odometry_encode(t_us, 1, 1, *pos, q, *vel, *gyro, cov, cov, 0, 6, 100), ref))
+    parts.append(_pack(ref.hil_sensor_encode(t_us, *acc, *gyro, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0), ref))
+    assert _split(ours) == parts
+
+
+def test_sensor_datagram_decodes_with_pymavlink_and_our_decoder() -> None:
+    rng = np.random.default_rng(5)
+    m = _measurement(rng)
+    data = hilwire.SensorFrameEncoder(system_id=2).encode(4_000, m)
+    parser = mavlink2.MAVLink(None)
+    msgs = [x for x in parser.parse_buffer(data) if x.get_type() != "UNKNOWN_291"]
+    assert [x.get_type() for x in msgs] == ["ODOMETRY", "HIL_SENSOR"]
+    odo, sen = msgs
+    assert odo.get_srcSystem() == 2 and odo.frame_id == 1 and odo.estimator_type == 6
+    np.testing.assert_allclose([odo.x, odo.y, odo.z], _f32(m.position_ned))
+    np.testing.assert_allclose([sen.xacc, sen.yacc, sen.zacc], _f32(m.accel_frd))
+    assert sen.time_usec == 4_000
+
+    got = hilwire.SensorFrameDecoder().decode(data)
+    assert got is not None and got.time_s == pytest.approx(0.004)
+    np.testing.assert_array_equal(got.position_ned, _f32(m.position_ned))
+    np.testing.assert_array_equal(got.velocity_ned, _f32(m.velocity_ned))
+    np.testing.assert_array_equal(got.quaternion, _f32(m.quaternion))
+    np.testing.assert_array_equal(got.accel_frd, _f32(m.accel_frd))
+    np.testing.assert_array_equal(got.gyro_frd, _f32(m.gyro_frd))
+    # ESC_STATUS carries whole rpm: 1 rpm = 0.105 rad/s
+    np.testing.assert_allclose(got.rotor_speeds_rad_s, m.rotor_speeds_rad_s, atol=0.06)
+
+
+def test_actuator_frame_is_byte_exact_and_decodes_from_pymavlink() -> None:
+    u = [0.1, 0.55, 0.999, 0.0]
+    ours = hilwire.ActuatorEncoder(system_id=3).encode(8_000, u, armed=True)
+    ref = mavlink2.MAVLink(None, srcSystem=3, srcComponent=191)
+    theirs = _pack(ref.hil_actuator_controls_encode(8_000, u + [0.0] * 12, 128, 1), ref)
+    assert ours == theirs
+    # a frame built by pymavlink with other ids and without lockstep
+    ref2 = mavlink2.MAVLink(None, srcSystem=9, srcComponent=1)
+    other = _pack(ref2.hil_actuator_controls_encode(12_000, [0.25] * 16, 0, 0), ref2)
+    cmds, frames = hilwire.ActuatorDecoder().decode(other)
+    assert frames == 1
+    (c,) = cmds
+    assert (c.time_us, c.armed, c.lockstep, c.system_id) == (12_000, False, False, 9)
+    assert c.controls == (0.25, 0.25, 0.25, 0.25)
+
+
+def test_trailing_zeros_are_cut_and_restored() -> None:
+    # all-zero controls: the payload shrinks to time and flags; the decoder pads it back
+    frame = hilwire.ActuatorEncoder(system_id=1).encode(0, [0.0] * 4, armed=False, lockstep=True)
+    assert frame[1] == 9  # time_usec (8 bytes, zero) + flags (first byte 1)
+    (c,), _ = hilwire.ActuatorDecoder().decode(frame)
+    assert c.controls == (0.0, 0.0, 0.0, 0.0) and c.lockstep and not c.armed
+    msgs = mavlink2.MAVLink(None).parse_buffer(frame)
+    assert msgs[0].get_type() == "HIL_ACTUATOR_CONTROLS" and msgs[0].flags == 1
+
+
+def test_sequence_numbers_wrap() -> None:
+    enc = hilwire.ActuatorEncoder(system_id=1)
+    seqs = [enc.encode(i, [0.5] * 4, True)[4] for i in range(300)]
+    assert seqs[:3] == [0, 1, 2] and seqs[255] == 255 and seqs[256] == 0
+
+
+def test_signed_frames_are_accepted_and_unknown_flags_rejected() -> None:
+    frame = bytearray(hilwire.ActuatorEncoder(system_id=1).encode(4_000, [0.5] * 4, True))
+    signed = bytearray(frame)
+    signed[2] = hilwire.MAVLINK_IFLAG_SIGNED
+    # the checksum covers the flags: recompute it, then append a 13-byte signature
+    body = bytes(signed[1:-2])
+    signed[-2:] = hilwire.x25_crc(body, 47).to_bytes(2, "little")
+    signed += bytes(13)
+    cmds, _ = hilwire.ActuatorDecoder().decode(bytes(signed))
+    assert len(cmds) == 1
+    weird = bytearray(frame)
+    weird[2] = 0x02
+    weird[-2:] = hilwire.x25_crc(bytes(weird[1:-2]), 47).to_bytes(2, "little")
+    dec = hilwire.ActuatorDecoder()
+    assert dec.decode(bytes(weird)) == ([], 0)
+    assert dec.stats.garbage_datagrams == 1
+
+
+def test_garbage_is_counted_never_raised() -> None:
+    rng = np.random.default_rng(11)
+    good = hilwire.ActuatorEncoder(system_id=1).encode(4_000, [0.5] * 4, True)
+    dec = hilwire.ActuatorDecoder()
+    n_random = 500
+    for _ in range(n_random):
+        blob = rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
+        assert dec.decode(blob)[0] == []
+    for cut in range(len(good)):
+        assert dec.decode(good[:cut])[0] == []
+    flipped = 0
+    for bit in range(8, 8 * len(good)):  # every bit after the start byte
+        bad = bytearray(good)
+        bad[bit // 8] ^= 1 << (bit % 8)
+        cmds, _ = dec.decode(bytes(bad))
+        flipped += 1
+        # a flipped length/flag/id byte may turn the frame into "not a frame"; never into a command
+        assert cmds == []
+    s = dec.stats
+    assert s.datagrams == n_random + len(good) + flipped
+    assert s.frames == 0 and s.bad_crc > 0 and s.garbage_datagrams == s.datagrams
+    # a good frame buried in junk is still found
+    cmds, _ = dec.decode(b"\xfd\x00junk" + good + b"\xfdtail")
+    assert len(cmds) == 1 and dec.stats.frames == 1
+
+
+def test_decoder_keeps_last_pose_when_a_datagram_has_only_hil_sensor() -> None:
+    rng = np.random.default_rng(3)
+    m = _measurement(rng)
+    enc = hilwire.SensorFrameEncoder(system_id=1)
+    dec = hilwire.SensorFrameDecoder()
+    full = enc.encode(4_000, m)
+    dec.decode(full)
+    # only the HIL_SENSOR frame (the last one) of the next datagram
+    nxt = enc.encode(8_000, m)
+    last = _split(nxt)[-1]
+    assert last[7] == 107
+    got = dec.decode(last)
+    assert got is not None and got.time_s == pytest.approx(0.008)
+    np.testing.assert_array_equal(got.position_ned, _f32(m.position_ned))
+    assert dec.decode(b"") is None
+
+
+def test_wrong_number_of_controls_is_rejected() -> None:
+    with pytest.raises(hilwire.HilWireError, match="4 rotor commands"):
+        hilwire.ActuatorEncoder(system_id=1).encode(0, [0.5] * 3, True)
