@@ -1,0 +1,305 @@
+"""``simlink``: the SITL simulator as a process.
+
+::
+
+    simlink --mission FILE [--lockstep | --realtime] [--duration S] [--log DIR]
+            [--demo-hover] [--vehicles 1,2] [--seed N] [--host H] [--hil-base-port P]
+            [--monitor HOST:PORT ...] [--start-timeout S] [--lost-timeout S] [--json OUT]
+
+It opens one HIL port per vehicle (``docs/hil-wire.md``), waits until every
+agent has said hello (lockstep), runs the world for the duration and prints
+a one-line summary. ``--demo-hover`` starts one hover-responder process per
+vehicle itself (test tooling that climbs to the take-off altitude and holds
+it). Exit codes: 0 done, 2 bad mission or arguments, 3 start-up failed
+(port in use, agents silent), 4 a child process died, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import math
+import signal
+import subprocess
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ffcommon.errors import FormflightError, MissionError
+from ffcommon.mission import Mission, Team, load_mission
+from simlink.errors import SimError
+from simlink.hil import EndpointError, HilEndpoint, parse_endpoint
+from simlink.lockstep import LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError, run
+from simlink.world import World
+
+EXIT_OK = 0
+"""Run completed."""
+EXIT_USAGE = 2
+"""Bad mission file or command line."""
+EXIT_STARTUP = 3
+"""Ports could not be opened or agents never said hello."""
+EXIT_CHILD_DIED = 4
+"""A hover-responder child exited during the run."""
+EXIT_INTERRUPTED = 130
+"""Ctrl-C."""
+
+_PR_SET_PDEATHSIG = 1
+
+
+class UsageError(SimError, ValueError):
+    """A command-line value is wrong (names the option)."""
+
+
+def _die_with_parent() -> None:  # between fork and exec in the child
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+
+@dataclass
+class Children:
+    """Hover-responder processes started by ``--demo-hover``; stops all of them on close."""
+
+    processes: dict[int, subprocess.Popen] = field(default_factory=dict)
+    """Vehicle id → process."""
+
+    def start(self, mission_path: Path, vehicle_id: int, host: str, port: int) -> None:
+        """Start the hover responder of one vehicle."""
+        argv = [sys.executable, "-m", "simlink.hover_responder", "--mission", str(mission_path),
+                "--vehicle", str(vehicle_id), "--host", host, "--port", str(port)]
+        self.processes[vehicle_id] = subprocess.Popen(argv, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+
+    def died(self) -> str | None:
+        """A message if a child has exited, else None."""
+        for vid, p in self.processes.items():
+            rc = p.poll()
+            if rc is not None:
+                return f"the hover responder of vehicle {vid} exited with code {rc}"
+        return None
+
+    def close(self) -> None:
+        """Terminate every child, kill those that do not stop within 2 s, reap all."""
+        for p in self.processes.values():
+            if p.poll() is None:
+                p.terminate()
+        for p in self.processes.values():
+            try:
+                p.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+class _HoverMeter:
+    """Ground-truth distance of every vehicle to its hover point, after the climb and settle time."""
+
+    def __init__(self, world: World, mission: Mission, altitude_m: float, from_s: float) -> None:
+        self._world = world
+        self._from_s = from_s
+        self._target = np.array([[*mission.team.member(v).initial_position_m[:2], -altitude_m]
+                                 for v in world.vehicle_ids])
+        self._max = 0.0
+        self._sq = 0.0
+        self._n = 0
+
+    def record(self) -> None:
+        if self._world.time_s < self._from_s:
+            return
+        e = np.linalg.norm(self._world.state_array()[:, 0:3] - self._target, axis=1)
+        self._max = max(self._max, float(e.max()))
+        self._sq += float(np.dot(e, e))
+        self._n += e.size
+
+    def event(self, event: dict) -> None:
+        pass
+
+    def summary(self) -> tuple[float, float] | None:
+        """(max, rms) error in m, or None if nothing was measured."""
+        if not self._n:
+            return None
+        return self._max, math.sqrt(self._sq / self._n)
+
+
+class _Tee:
+    def __init__(self, *sinks: object) -> None:
+        self._sinks = [s for s in sinks if s is not None]
+
+    def record(self) -> None:
+        for s in self._sinks:
+            s.record()
+
+    def event(self, event: dict) -> None:
+        for s in self._sinks:
+            s.event(event)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="simlink", description="formflight SITL simulator (MAVLink HIL, lockstep).")
+    ap.add_argument("--mission", required=True, type=Path, help="mission file (TOML)")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="mode", action="store_const", const=LOCKSTEP,
+                      help="step only when every live vehicle answered (default)")
+    mode.add_argument("--realtime", dest="mode", action="store_const", const=REALTIME,
+                      help="step at the wall-clock rate, never wait for agents")
+    ap.add_argument("--duration", type=float, help="simulated seconds (default: sim.duration_s)")
+    ap.add_argument("--log", type=Path, help="write the ground-truth log to this directory")
+    ap.add_argument("--demo-hover", action="store_true",
+                    help="start one hover-responder process per vehicle (take off, hover, report errors)")
+    ap.add_argument("--vehicles", help="comma-separated vehicle ids to simulate (default: the whole team)")
+    ap.add_argument("--seed", type=int, help="override sim.seed")
+    ap.add_argument("--host", help="address to bind the HIL ports on (default: team.host)")
+    ap.add_argument("--hil-base-port", type=int, help="vehicle i's HIL port becomes BASE + i")
+    ap.add_argument("--monitor", action="append", default=[], metavar="HOST:PORT",
+                    help="also send heartbeats and 10 Hz HIL_STATE_QUATERNION here (e.g. MAVSDK udpin); repeatable")
+    ap.add_argument("--start-timeout", type=float, default=60.0, help="wall s to wait for every agent's hello")
+    ap.add_argument("--lost-timeout", type=float, help="wall s before a silent vehicle is lost (default: sim.lost_timeout_s)")
+    ap.add_argument("--json", type=Path, help="write the run summary as one flat JSON object")
+    ap.add_argument("--quiet", action="store_true", help="no event lines, only the summary")
+    ap.set_defaults(mode=LOCKSTEP)
+    return ap
+
+
+def _vehicle_ids(text: str | None, team: Team, mission_path: Path) -> tuple[int, ...]:
+    if text is None:
+        return team.ids
+    try:
+        ids = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise UsageError(f"--vehicles: expected comma-separated ids, got {text!r}") from None
+    unknown = [v for v in ids if v not in team.ids]
+    if unknown or not ids or len(set(ids)) != len(ids):
+        raise UsageError(f"--vehicles: {text!r} must name distinct vehicles of {mission_path} "
+                         f"(team.vehicle ids {list(team.ids)})")
+    return ids
+
+
+def _positive(name: str, value: float | None) -> None:
+    if value is not None and not (value > 0 and math.isfinite(value)):
+        raise UsageError(f"{name}: must be a positive number of seconds, got {value}")
+
+
+def _summary(res: RunResult, ids: Sequence[int], endpoint: HilEndpoint, hover: tuple[float, float] | None,
+             collisions: int, seed: int) -> dict:
+    garbage = sum(endpoint.stats[v].wire.garbage_datagrams for v in ids)
+    bad_crc = sum(endpoint.stats[v].wire.bad_crc for v in ids)
+    out = {
+        "mode": res.mode,
+        "vehicles": len(ids),
+        "seed": seed,
+        "control_period_s": res.control_period_s,
+        "steps": res.steps,
+        "sim_seconds": res.sim_seconds,
+        "wall_seconds": res.wall_seconds,
+        "realtime_factor": res.realtime_factor,
+        "start_wall_seconds": res.start_wall_seconds,
+        "lost": ",".join(str(v) for v in res.lost),
+        "link_events": len(res.events),
+        "stale_commands": res.stale_commands,
+        "overruns": res.overruns,
+        "garbage_datagrams": garbage,
+        "bad_crc_frames": bad_crc,
+        "collisions": collisions,
+    }
+    if hover is not None:
+        out["hover_error_max_m"], out["hover_error_rms_m"] = hover
+    return out
+
+
+def _line(s: dict) -> str:
+    text = (f"simlink: {s['mode']}, {s['vehicles']} vehicle(s), {s['sim_seconds']:.2f} sim s in "
+            f"{s['wall_seconds']:.2f} wall s ({s['realtime_factor']:.1f}x real time)")
+    if "hover_error_max_m" in s:
+        text += f", hover error max {s['hover_error_max_m']:.3f} m rms {s['hover_error_rms_m']:.3f} m"
+    text += f", lost: {s['lost'] or 'none'}, garbage datagrams: {s['garbage_datagrams']}, collisions: {s['collisions']}"
+    return text
+
+
+def execute(args: argparse.Namespace) -> int:
+    """Run the simulator for parsed arguments (see :func:`main`); returns the exit code."""
+    mission = load_mission(args.mission)
+    _positive("--duration", args.duration)
+    _positive("--start-timeout", args.start_timeout)
+    _positive("--lost-timeout", args.lost_timeout)
+    ids = _vehicle_ids(args.vehicles, mission.team, args.mission)
+    host = args.host or mission.team.host
+    if args.hil_base_port is not None and not 1024 <= args.hil_base_port <= 65000:
+        raise UsageError(f"--hil-base-port: must be 1024..65000, got {args.hil_base_port}")
+    ports = {v: (args.hil_base_port + v if args.hil_base_port is not None else mission.team.member(v).hil_port)
+             for v in ids}
+    try:
+        monitors = [parse_endpoint(m) for m in args.monitor]
+    except ValueError as exc:
+        raise UsageError(f"--monitor: {exc}") from None
+    settings = LoopSettings(duration_s=args.duration or mission.sim.duration_s, mode=args.mode,
+                            lost_timeout_s=args.lost_timeout or mission.sim.lost_timeout_s,
+                            start_timeout_s=args.start_timeout)
+    world = World(mission, ids, seed=args.seed)
+    children = Children()
+    log = None
+    endpoint = HilEndpoint(host, ports, monitors)
+    try:
+        meter = None
+        if args.demo_hover:
+            alt = mission.takeoff.altitude_m
+            meter = _HoverMeter(world, mission, alt, min(mission.takeoff.climb_time_s + mission.takeoff.settle_time_s,
+                                                         0.5 * settings.duration_s))
+            for v in ids:
+                children.start(args.mission, v, host, ports[v])
+        if args.log is not None:
+            from simlink.groundtruth import GroundTruthLog
+
+            log = GroundTruthLog(args.log, world)
+
+        def on_event(ev: LinkEvent) -> None:
+            if not args.quiet:
+                print(f"simlink: vehicle {ev.vehicle_id} {ev.kind} at sim t = {ev.time_s:.3f} s", file=sys.stderr)
+
+        res = run(world, endpoint, settings, log=_Tee(log, meter), abort=children.died if args.demo_hover else None,
+                  on_event=on_event)
+        summary = _summary(res, ids, endpoint, meter.summary() if meter else None, len(world.collisions), world.seed)
+        if args.log is not None:
+            summary["log"] = str(args.log)
+        print(_line(summary))
+        if args.json is not None:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(summary, indent=1) + "\n")
+        return EXIT_OK
+    finally:
+        if log is not None:
+            log.close()
+        endpoint.close()
+        children.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point ``simlink``; returns (and exits with) the exit code."""
+    args = _parser().parse_args(argv)
+    try:
+        return execute(args)
+    except MissionError as exc:
+        print(f"simlink: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except UsageError as exc:
+        print(f"simlink: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (EndpointError, StartTimeoutError) as exc:
+        print(f"simlink: {exc}", file=sys.stderr)
+        return EXIT_STARTUP
+    except RunAborted as exc:
+        print(f"simlink: stopped: {exc}", file=sys.stderr)
+        return EXIT_CHILD_DIED
+    except KeyboardInterrupt:
+        print("simlink: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except FormflightError as exc:
+        print(f"simlink: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

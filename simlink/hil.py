@@ -1,0 +1,211 @@
+"""The simulator's HIL endpoint: one UDP port per vehicle.
+
+simlink binds ``team.member(i).hil_port`` on ``team.host`` for every
+vehicle. An agent may send from any address; the simulator answers to the
+last address it heard a valid frame from. Optionally a copy of every
+vehicle's HEARTBEAT and low-rate HIL_STATE_QUATERNION goes to extra
+"monitor" endpoints (a ground-station tool such as MAVSDK or MAVProxy
+listening with ``udpin``). The wire format is :mod:`ffcommon.hilwire`.
+
+This module only moves bytes: the stepping logic is :mod:`simlink.lockstep`.
+"""
+
+from __future__ import annotations
+
+import errno
+import select
+import socket
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+from ffcommon.hilwire import ActuatorCommand, ActuatorDecoder, WireStats
+from simlink.errors import SimError
+
+_RCVBUF_BYTES = 1 << 20
+_MAX_DATAGRAM = 65535
+
+
+class EndpointError(SimError, OSError):
+    """A HIL port cannot be opened (in use, bad host).
+
+    Attributes
+    ----------
+    address
+        ``(host, port)`` that failed.
+    """
+
+    def __init__(self, address: tuple[str, int], problem: str) -> None:
+        self.address = address
+        super().__init__(f"cannot open HIL port {address[0]}:{address[1]}: {problem}")
+
+
+@dataclass
+class PortStats:
+    """Counters of one vehicle port (mutable)."""
+
+    wire: WireStats = field(default_factory=WireStats)
+    """Receive counters of the MAVLink parser (garbage, bad CRC, ...)."""
+    sent: int = 0
+    """Datagrams sent to the agent."""
+    unsent: int = 0
+    """Datagrams not sent because no agent address was known yet, or the send failed."""
+    peer: tuple[str, int] | None = None
+    """Last address a valid frame came from (where the simulator answers)."""
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """What one receive pass found on one vehicle port."""
+
+    vehicle_id: int
+    """The port's vehicle."""
+    commands: tuple[ActuatorCommand, ...]
+    """HIL_ACTUATOR_CONTROLS frames, in arrival order."""
+    valid_frames: int
+    """Valid frames of any known message (a HEARTBEAT counts as a hello)."""
+
+
+class HilEndpoint:
+    """UDP sockets of all vehicle ports.
+
+    Parameters
+    ----------
+    host
+        Address to bind (``team.host``).
+    ports
+        Vehicle id → UDP port.
+    monitors
+        Extra ``(host, port)`` destinations for heartbeats and low-rate state.
+
+    Raises
+    ------
+    EndpointError
+        If a port cannot be bound.
+    """
+
+    def __init__(self, host: str, ports: Mapping[int, int], monitors: Iterable[tuple[str, int]] = ()) -> None:
+        self._socks: dict[int, socket.socket] = {}
+        self._by_fd: dict[int, tuple[int, socket.socket, ActuatorDecoder]] = {}
+        self.stats: dict[int, PortStats] = {}
+        """Per-vehicle counters."""
+        self._poll = select.poll()
+        self.monitors: tuple[tuple[str, int], ...] = tuple(monitors)
+        """Monitor destinations."""
+        try:
+            for vid, port in ports.items():
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._socks[vid] = s
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
+                try:
+                    s.bind((host, port))
+                except OSError as exc:
+                    raise EndpointError((host, port), exc.strerror or str(exc)) from None
+                s.setblocking(False)
+                dec = ActuatorDecoder()
+                self._by_fd[s.fileno()] = (vid, s, dec)
+                self.stats[vid] = PortStats(wire=dec.stats)
+                self._poll.register(s.fileno(), select.POLLIN)
+            self._monitor_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._monitor_sock.setblocking(False)
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def vehicle_ids(self) -> tuple[int, ...]:
+        """Vehicles with a port."""
+        return tuple(self._socks)
+
+    def address(self, vehicle_id: int) -> tuple[str, int]:
+        """The bound ``(host, port)`` of a vehicle."""
+        return self._socks[vehicle_id].getsockname()
+
+    def send(self, vehicle_id: int, datagram: bytes) -> bool:
+        """Send ``datagram`` to the vehicle's agent; False if no agent is known yet or the send failed."""
+        st = self.stats[vehicle_id]
+        if st.peer is None:
+            st.unsent += 1
+            return False
+        try:
+            self._socks[vehicle_id].sendto(datagram, st.peer)
+        except OSError:
+            # a full buffer or an agent whose port vanished (ICMP refused): lockstep sees it as silence
+            st.unsent += 1
+            return False
+        st.sent += 1
+        return True
+
+    def send_monitors(self, datagram: bytes) -> None:
+        """Send ``datagram`` to every monitor endpoint (errors are ignored: monitors are optional)."""
+        for dest in self.monitors:
+            try:
+                self._monitor_sock.sendto(datagram, dest)
+            except OSError:
+                pass
+
+    def receive(self, timeout_s: float) -> list[Arrival]:
+        """Wait up to ``timeout_s`` for datagrams, then drain every readable port.
+
+        Returns an empty list on timeout. Malformed datagrams are counted in
+        :attr:`stats` and never raise.
+        """
+        ready = self._poll.poll(max(0.0, timeout_s) * 1000.0)
+        out: list[Arrival] = []
+        for fd, _ in ready:
+            vid, sock, dec = self._by_fd[fd]
+            cmds: list[ActuatorCommand] = []
+            valid = 0
+            while True:
+                try:
+                    data, addr = sock.recvfrom(_MAX_DATAGRAM)
+                except BlockingIOError:
+                    break
+                except OSError as exc:
+                    # ICMP port-unreachable from an earlier send to a vanished agent
+                    if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                        continue
+                    raise
+                c, n = dec.decode(data)
+                if n:
+                    self.stats[vid].peer = addr
+                    valid += n
+                    cmds.extend(c)
+            if valid:
+                out.append(Arrival(vid, tuple(cmds), valid))
+        return out
+
+    def close(self) -> None:
+        """Close every socket (idempotent)."""
+        for s in self._socks.values():
+            s.close()
+        self._socks.clear()
+        self._by_fd.clear()
+        ms = getattr(self, "_monitor_sock", None)
+        if ms is not None:
+            ms.close()
+
+    def __enter__(self) -> HilEndpoint:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def parse_endpoint(text: str) -> tuple[str, int]:
+    """``"HOST:PORT"`` → ``(host, port)``.
+
+    Raises
+    ------
+    ValueError
+        Naming what is wrong.
+    """
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"expected HOST:PORT, got {text!r}")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"port must be a number in {text!r}") from None
+    if not 1 <= p <= 65535:
+        raise ValueError(f"port {p} out of range 1..65535 in {text!r}")
+    return host, p
