@@ -193,8 +193,9 @@ class World:
             raise UnknownVehicleError(vehicle_id, self.vehicle_ids) from None
 
     def set_initial_state(self, vehicle_id: int, position_ned: np.ndarray, yaw_rad: float = 0.0,
-                          velocity_ned: np.ndarray | None = None, hover: bool = False) -> None:
-        """Place a vehicle, level, with zero body rates.
+                          velocity_ned: np.ndarray | None = None, hover: bool = False, *,
+                          quaternion: np.ndarray | None = None) -> None:
+        """Place a vehicle with zero body rates, level unless ``quaternion`` is given.
 
         Parameters
         ----------
@@ -211,6 +212,10 @@ class World:
             hover command, so the vehicle stays airborne in equilibrium
             (for tests and benchmarks that start in the air). ``False``:
             rotors stopped, disarmed, command zero.
+        quaternion
+            Attitude [w, x, y, z] body-to-NED (normalised here); replaces
+            ``yaw_rad``. A vehicle on the ground is levelled by the ground
+            contact at the first step.
         """
         i = self.index_of(vehicle_id)
         p = self._vector("position_ned", position_ned, 3)
@@ -221,6 +226,11 @@ class World:
             raise InvalidInputError("yaw_rad", f"not finite: {yaw_rad}")
         w = self._vehicle.hover_rotor_speed_rad_s if hover else 0.0
         y = dyn.initial_state(p, yaw_rad, v, w)
+        if quaternion is not None:
+            q = self._vector("quaternion", quaternion, 4)
+            if np.linalg.norm(q) < 1e-9:
+                raise InvalidInputError("quaternion", "zero quaternion")
+            y[dyn.QUAT] = q / np.linalg.norm(q)
         self._y[i] = y
         if hover:
             self._u[i] = (w - self._w_min) / self._w_span
@@ -338,6 +348,11 @@ class World:
     def open_collisions(self) -> tuple[int, ...]:
         """Indices into :attr:`collisions` of the contacts that are still open (not debounced away)."""
         return tuple(sorted(self._open.values()))
+
+    def sensor_biases(self, vehicle_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """The constant accelerometer (m/s², FRD) and gyro (rad/s, FRD) biases drawn for ``vehicle_id``."""
+        b = self._biases[self.index_of(vehicle_id)]
+        return b[:3].copy(), b[3:].copy()
 
     def min_clearances(self) -> tuple[float, float]:
         """Running minima so far: obstacle gap (m, vehicle box vs polytope; negative = penetration) and
