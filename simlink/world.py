@@ -194,8 +194,8 @@ class World:
 
     def set_initial_state(self, vehicle_id: int, position_ned: np.ndarray, yaw_rad: float = 0.0,
                           velocity_ned: np.ndarray | None = None, hover: bool = False, *,
-                          quaternion: np.ndarray | None = None) -> None:
-        """Place a vehicle with zero body rates, level unless ``quaternion`` is given.
+                          quaternion: np.ndarray | None = None, body_rates_frd: np.ndarray | None = None) -> None:
+        """Place a vehicle: level with zero body rates unless ``quaternion`` / ``body_rates_frd`` say otherwise.
 
         Parameters
         ----------
@@ -216,6 +216,8 @@ class World:
             Attitude [w, x, y, z] body-to-NED (normalised here); replaces
             ``yaw_rad``. A vehicle on the ground is levelled by the ground
             contact at the first step.
+        body_rates_frd
+            Body rates Ω (rad/s, FRD); default zero.
         """
         i = self.index_of(vehicle_id)
         p = self._vector("position_ned", position_ned, 3)
@@ -231,6 +233,8 @@ class World:
             if np.linalg.norm(q) < 1e-9:
                 raise InvalidInputError("quaternion", "zero quaternion")
             y[dyn.QUAT] = q / np.linalg.norm(q)
+        if body_rates_frd is not None:
+            y[dyn.RATES] = self._vector("body_rates_frd", body_rates_frd, 3)
         self._y[i] = y
         if hover:
             self._u[i] = (w - self._w_min) / self._w_span
