@@ -31,6 +31,10 @@ class IndiGains:
     """Cut-off of the second-order Butterworth filters on IMU and rotor speeds (Hz)."""
     feedforward: bool
     """Jerk/snap feed-forward (Ω_ref, Ω̇_ref) on; false is the ablation."""
+    motor_speed_gain: float = 0.0
+    """k_ω: proportional rotor-speed feedback on the measured rotor speeds (dimensionless);
+    ``ω_cmd = ω_d + k_ω (ω_d − ω)`` shortens the first-order motor's time constant to τ_m/(1 + k_ω)
+    (the closed-loop motor speed control of [14]); 0 sends ω_d as is."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,7 @@ def parse_controller(t: TableReader) -> ControllerConfig:
         k_omega=_diag(it, "k_omega", [19.0, 19.5, 19.2]),
         filter_cutoff_hz=it.float("filter_cutoff_hz", 30.0, positive=True),
         feedforward=it.bool("feedforward", True),
+        motor_speed_gain=it.float("motor_speed_gain", 0.0, minimum=0.0, maximum=20.0),
     )
     it.finish()
     st = t.table_reader("smc", required=False)

@@ -1,0 +1,462 @@
+"""INDI tracking controller with differential-flatness feed-forward (Tal & Karaman, [14]).
+
+One call of :meth:`IndiController.update` per control period:
+
+1. **Filters.** The specific force rotated to NED plus gravity (``a``), the
+   thrust vector from the measured rotor speeds (``τ b_z``), the gyro and
+   the rotor speeds pass through identical second-order Butterworth
+   filters (:mod:`onboard.filters`); Ω̇_f and ω̇_f are the matched
+   derivative outputs.
+2. **Outer loop.** ``a_c = K_x(p_ref − p) + K_v(v_ref − v) + K_a(a_ref − a_f) + a_ref``
+   and the thrust-vector increment ``(τ b_z)_c = (τ b_z)_f + a_c − a_f``:
+   whatever the filtered acceleration and the filtered thrust disagree on
+   (f_ext/m, model error) is cancelled without a model of it. The thrust
+   vector is limited in tilt (``vehicle.max_tilt_rad``) and magnitude.
+3. **Attitude.** Incremental: the minimal rotation taking the measured b_z to
+   the commanded b_z (tilt), then the rotation about the new b_z that brings
+   b_x to the flat heading of ψ_ref (yaw). The error angles are the tilt
+   rotation vector in the body frame and the yaw angle, so a large yaw error
+   never disturbs the tilt. ``Ω̇_c = K_ξ ξ_e + K_Ω(Ω_ref − Ω_f) + Ω̇_ref`` with
+   Ω_ref, Ω̇_ref from the reference jerk and snap at the *current* R, τ, Ω
+   ([14] eqs 14–15; :func:`onboard.flatness.rates_from_jerk`). The
+   ``feedforward=False`` gain switch sets both to zero (the ablation).
+4. **Angular INDI.** ``μ_c = μ_f + J(Ω̇_c − Ω̇_f)`` with
+   ``μ_f = G1 ω_f² + G2 ω̇_f`` from the filtered rotor speeds.
+5. **Motor inversion.** Solve ``G1 ω_c² + G2 (ω_c − ω_f)/τ_m = [μ_c; T_c]`` by
+   Newton: the G2 term is the rotor-inertia yaw reaction of the rotor
+   acceleration that the first-order motor (time constant τ_m) produces right
+   after the command. Before that, yaw moment is given up first when the
+   rotor speeds would leave ``[ω_min, ω_max]``, then collective thrust is
+   shifted, then roll/pitch moment is scaled (``saturated`` is then true).
+
+The per-call math is one numba kernel; the Python wrapper only moves
+arrays in and out, so an update costs tens of microseconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ffcommon.actuators import normalised_command
+from ffcommon.control_config import IndiGains
+from ffcommon.frames import GRAVITY_M_S2
+from ffcommon.measurement import Measurement
+from ffcommon.mission import VehicleParams, allocation_matrix, yaw_inertia_matrix
+from ffcommon.reference import ReferenceSample
+from onboard.errors import ControllerInputError, ControllerNotResetError
+from onboard.filters import butterworth_coefficients, filter_reset, filter_step
+from onboard.flatness import _cross, _dot, _norm, accelerations_from_snap, attitude_from_thrust_yaw, rates_from_jerk
+
+THRUST_HEADROOM: float = 0.95
+"""Fraction of the maximum total thrust the outer loop may ask for (the rest is left for moments)."""
+
+MIN_THRUST_FRACTION: float = 0.05
+"""Smallest collective thrust (fraction of the maximum) the outer loop asks for, to keep attitude authority."""
+
+NEWTON_ITERATIONS: int = 3
+"""Newton iterations of the motor-model inversion (converges to ~1e-10 rad/s in 3 from ω_f)."""
+
+# indices in the diagnostics vector
+_D_THRUST = 0
+_D_SAT = 1
+_D_TILT = 2
+_D_FLAGS = 3
+_D_YAW_SCALE = 4
+_N_DIAG = 5
+
+
+@dataclass(frozen=True)
+class IndiDiagnostics:
+    """What the last :meth:`IndiController.update` commanded and why."""
+
+    thrust_n: float
+    """Commanded collective thrust T_c (N) after saturation."""
+    thrust_fraction: float
+    """T_c over the vehicle's maximum total thrust."""
+    saturated: bool
+    """True when a rotor-speed limit cut yaw, thrust or roll/pitch moment (or clipped a rotor)."""
+    yaw_moment_scale: float
+    """Fraction of the commanded yaw moment kept by the saturation logic (1 = none lost)."""
+    commanded_tilt_rad: float
+    """Tilt of the commanded thrust vector (rad)."""
+    flatness_flags: int
+    """Singularity bits of the feed-forward (see :mod:`onboard.flatness`)."""
+    rotor_speed_command_rad_s: np.ndarray
+    """ω_c (rad/s), rotors 1..4."""
+
+
+@njit(cache=True)
+def _quat_to_rot(q: np.ndarray) -> np.ndarray:
+    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+    r = np.empty((3, 3))
+    r[0, 0] = 1 - 2 * (y * y + z * z)
+    r[0, 1] = 2 * (x * y - w * z)
+    r[0, 2] = 2 * (x * z + w * y)
+    r[1, 0] = 2 * (x * y + w * z)
+    r[1, 1] = 1 - 2 * (x * x + z * z)
+    r[1, 2] = 2 * (y * z - w * x)
+    r[2, 0] = 2 * (x * z - w * y)
+    r[2, 1] = 2 * (y * z + w * x)
+    r[2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+@njit(cache=True)
+def _rodrigues(axis: np.ndarray, s: float, c: float) -> np.ndarray:
+    """Rotation about unit ``axis`` by the angle with sine ``s`` and cosine ``c``."""
+    x, y, z = axis[0], axis[1], axis[2]
+    v = 1.0 - c
+    r = np.empty((3, 3))
+    r[0, 0] = c + x * x * v
+    r[0, 1] = x * y * v - z * s
+    r[0, 2] = x * z * v + y * s
+    r[1, 0] = y * x * v + z * s
+    r[1, 1] = c + y * y * v
+    r[1, 2] = y * z * v - x * s
+    r[2, 0] = z * x * v - y * s
+    r[2, 1] = z * y * v + x * s
+    r[2, 2] = c + z * z * v
+    return r
+
+
+@njit(cache=True)
+def attitude_error(rotation: np.ndarray, bz_c: np.ndarray, bx_d: np.ndarray) -> tuple:
+    """Error angles ξ_e (body FRD, rad): tilt first, then yaw.
+
+    Parameters
+    ----------
+    rotation
+        Current attitude R.
+    bz_c
+        Commanded body z axis (unit, NED).
+    bx_d
+        Body x axis of the flat attitude for b_z,c and ψ_ref (unit, NED).
+
+    Returns
+    -------
+    xi_e, tilt_rotation
+        Error vector (its x, y part is the tilt rotation vector in the body
+        frame, its z part the yaw angle about b_z,c) and the tilt rotation.
+    """
+    bz = rotation[:, 2].copy()
+    ax = _cross(bz, bz_c)
+    s = _norm(ax)
+    c = _dot(bz, bz_c)
+    xi = np.zeros(3)
+    if s > 1e-12:
+        ax = ax / s
+        theta = np.arctan2(s, c)
+        rt = _rodrigues(ax, s, c)
+        body_axis = rotation.T @ ax
+        xi[0] = theta * body_axis[0]
+        xi[1] = theta * body_axis[1]
+        xi[2] = theta * body_axis[2]
+    elif c < 0.0:
+        # upside down relative to the command: flip about the body x axis
+        rt = _rodrigues(rotation[:, 0].copy(), 0.0, -1.0)
+        xi[0] = np.pi
+    else:
+        rt = np.eye(3)
+    bx_t = rt @ rotation[:, 0].copy()
+    xi[2] += np.arctan2(_dot(_cross(bx_t, bx_d), bz_c), _dot(bx_t, bx_d))
+    return xi, rt
+
+
+@njit(cache=True)
+def allocate(nu: np.ndarray, omega_f: np.ndarray, g1: np.ndarray, g1inv: np.ndarray, g2: np.ndarray,
+             tau_m: float, wmin: float, wmax: float, out: np.ndarray) -> tuple:
+    """Rotor speeds for the wrench ``nu = [μx, μy, μz, T]`` with yaw-first saturation and Newton inversion.
+
+    Returns
+    -------
+    saturated, yaw_scale
+        Whether a limit was active, and the fraction of the yaw moment kept.
+    """
+    lo = wmin * wmin
+    hi = wmax * wmax
+    saturated = False
+    yaw_scale = 1.0
+    w2 = g1inv @ nu
+    ok = True
+    for i in range(4):
+        if w2[i] < lo or w2[i] > hi:
+            ok = False
+    nu_s = nu.copy()
+    if not ok:
+        saturated = True
+        # w2(λ) = w_base + λ μz col_z: largest λ in [0, 1] keeping every rotor inside
+        col = g1inv[:, 2] * nu[2]
+        base = w2 - col
+        lam = 1.0
+        for i in range(4):
+            if col[i] > 0.0:
+                if base[i] + col[i] > hi:
+                    lam = min(lam, max(0.0, (hi - base[i]) / col[i]))
+                if base[i] < lo:
+                    lam = 0.0
+            elif col[i] < 0.0:
+                if base[i] + col[i] < lo:
+                    lam = min(lam, max(0.0, (lo - base[i]) / col[i]))
+                if base[i] > hi:
+                    lam = 0.0
+        yaw_scale = lam
+        w2 = base + lam * col
+        nu_s[2] = nu[2] * lam
+        wlo = w2.min()
+        whi = w2.max()
+        if wlo < lo or whi > hi:
+            if whi - wlo <= hi - lo:
+                # shift collective thrust so the spread fits
+                shift = lo - wlo if wlo < lo else hi - whi
+                w2 = w2 + shift
+            else:
+                # even at zero yaw the roll/pitch spread does not fit: shrink it around the mean
+                mean = 0.25 * (w2[0] + w2[1] + w2[2] + w2[3])
+                w2 = mean + ((hi - lo) / (whi - wlo)) * (w2 - mean)
+                shift = 0.0
+                if w2.min() < lo:
+                    shift = lo - w2.min()
+                elif w2.max() > hi:
+                    shift = hi - w2.max()
+                w2 = w2 + shift
+            nu_s = g1 @ w2
+    # Newton on G1 ω² + G2 (ω − ω_f)/τ_m = ν_s, started from the G1-only solution
+    w = np.empty(4)
+    for i in range(4):
+        w[i] = np.sqrt(min(max(w2[i], lo), hi))
+    jac = np.empty((4, 4))
+    for _ in range(NEWTON_ITERATIONS):
+        f = g1 @ (w * w) + g2 @ (w - omega_f) / tau_m - nu_s
+        for r in range(4):
+            for cidx in range(4):
+                jac[r, cidx] = 2.0 * g1[r, cidx] * w[cidx] + g2[r, cidx] / tau_m
+        w = w - np.linalg.solve(jac, f)
+    for i in range(4):
+        if w[i] < wmin:
+            w[i] = wmin
+            saturated = True
+        elif w[i] > wmax:
+            w[i] = wmax
+            saturated = True
+        out[i] = w[i]
+    return saturated, yaw_scale
+
+
+@njit(cache=True)
+def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np.ndarray, quat: np.ndarray,
+                 rotor: np.ndarray, ref_p: np.ndarray, ref_yaw: np.ndarray,
+                 kx: np.ndarray, kv: np.ndarray, ka: np.ndarray, kxi: np.ndarray, kom: np.ndarray,
+                 feedforward: bool, mass: float, inertia: np.ndarray, g1: np.ndarray, g1inv: np.ndarray,
+                 g2: np.ndarray, tau_m: float, motor_gain: float, wmin: float, wmax: float, kf_total: float,
+                 tmax: float, tmin: float, max_tilt: float,
+                 fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fstate: np.ndarray, fy: np.ndarray, fdy: np.ndarray,
+                 u: np.ndarray, out_w: np.ndarray, diag: np.ndarray) -> None:
+    rot = _quat_to_rot(quat)
+    bz = rot[:, 2].copy()
+    sf = rot @ acc_frd
+    t_meas = 0.0
+    for i in range(4):
+        t_meas += rotor[i] * rotor[i]
+    t_meas *= kf_total / mass
+    for i in range(3):
+        u[i] = sf[i]
+        u[3 + i] = -t_meas * bz[i]
+        u[6 + i] = gyro[i]
+    u[2] += GRAVITY_M_S2
+    for i in range(4):
+        u[9 + i] = rotor[i]
+    filter_step(fstate, u, fa, fb, fc, fy, fdy)
+    a_f = fy[0:3]
+    t_f = fy[3:6]
+    om_f = fy[6:9].copy()
+    dom_f = fdy[6:9]
+    w_f = fy[9:13].copy()
+    dw_f = fdy[9:13].copy()
+
+    # outer loop and thrust-vector increment
+    a_c = np.empty(3)
+    for i in range(3):
+        a_c[i] = (kx[i] * (ref_p[0, i] - pos[i]) + kv[i] * (ref_p[1, i] - vel[i])
+                  + ka[i] * (ref_p[2, i] - a_f[i]) + ref_p[2, i])
+    t_c = t_f + a_c - a_f
+    n = _norm(t_c)
+    # tilt limit: −t_c must stay within max_tilt of straight up (−i_z)
+    horiz = np.sqrt(t_c[0] * t_c[0] + t_c[1] * t_c[1])
+    up = -t_c[2]
+    if np.arctan2(horiz, up) > max_tilt:
+        sc = n * np.sin(max_tilt) / max(horiz, 1e-12)
+        t_c[0] *= sc
+        t_c[1] *= sc
+        t_c[2] = -n * np.cos(max_tilt)
+    n = _norm(t_c)
+    nn = min(max(n, tmin / mass), tmax / mass)
+    if n > 1e-9:
+        t_c = t_c * (nn / n)
+    else:
+        t_c[0] = 0.0
+        t_c[1] = 0.0
+        t_c[2] = -nn
+    rot_d, tau_c, fl0 = attitude_from_thrust_yaw(t_c, ref_yaw[0], rot)
+    bz_c = rot_d[:, 2].copy()
+    bx_d = rot_d[:, 0].copy()
+    xi, _ = attitude_error(rot, bz_c, bx_d)
+
+    # feed-forward from jerk and snap at the current attitude
+    om_ref = np.zeros(3)
+    dom_ref = np.zeros(3)
+    flags = fl0
+    if feedforward:
+        tau_f = _dot(t_f, bz)
+        jerk = ref_p[3].copy()
+        snap = ref_p[4].copy()
+        om_ref, tau_dot, fl1 = rates_from_jerk(rot, tau_f, jerk, ref_yaw[0], ref_yaw[1])
+        dom_ref, _, fl2 = accelerations_from_snap(rot, tau_f, tau_dot, om_f, snap, ref_yaw[0], ref_yaw[1], ref_yaw[2])
+        flags = flags | fl1 | fl2
+
+    # angular INDI
+    w2f = w_f * w_f
+    mu_f = g1[0:3] @ w2f + g2[0:3] @ dw_f
+    nu = np.empty(4)
+    for i in range(3):
+        dom_c = kxi[i] * xi[i] + kom[i] * (om_ref[i] - om_f[i]) + dom_ref[i]
+        nu[i] = mu_f[i] + inertia[i] * (dom_c - dom_f[i])
+    nu[3] = -mass * tau_c
+    # the motor under rotor-speed feedback is first order with τ_m / (1 + k_ω), starting from the measured ω
+    sat, yaw_scale = allocate(nu, rotor, g1, g1inv, g2, tau_m / (1.0 + motor_gain), wmin, wmax, out_w)
+    thrust = 0.0
+    for i in range(4):
+        thrust += out_w[i] * out_w[i]
+        wc = out_w[i] + motor_gain * (out_w[i] - rotor[i])
+        out_w[i] = min(max(wc, wmin), wmax)
+    diag[_D_THRUST] = thrust * kf_total
+    diag[_D_SAT] = 1.0 if sat else 0.0
+    diag[_D_TILT] = np.arccos(min(1.0, max(-1.0, bz_c[2])))
+    diag[_D_FLAGS] = flags
+    diag[_D_YAW_SCALE] = yaw_scale
+
+
+def _check_vector(value: np.ndarray, n: int, field: str) -> np.ndarray:
+    a = np.ascontiguousarray(value, dtype=float)
+    if a.shape != (n,):
+        raise ControllerInputError(field, f"expected shape ({n},), got {a.shape}")
+    return a
+
+
+class IndiController:
+    """The INDI + flatness tracking controller of [14] (see the module docstring).
+
+    Parameters
+    ----------
+    vehicle
+        Vehicle model (mass, inertia, allocation G1/G2, motor τ_m, rotor limits).
+    gains
+        Gains, filter cut-off and the feed-forward switch (mission ``[controller.indi]``).
+    control_rate_hz
+        Rate at which :meth:`update` is called (Hz); sets the filter design.
+    """
+
+    name = "indi"
+
+    def __init__(self, vehicle: VehicleParams, gains: IndiGains, control_rate_hz: float) -> None:
+        if not control_rate_hz > 0.0:
+            raise ControllerInputError("control_rate_hz", f"must be > 0, got {control_rate_hz}")
+        self.vehicle = vehicle
+        self.gains = gains
+        self.control_rate_hz = float(control_rate_hz)
+        coeffs = butterworth_coefficients(gains.filter_cutoff_hz, control_rate_hz)
+        self._fa, self._fb, self._fc = coeffs.a, coeffs.b, coeffs.c
+        self._fstate = np.zeros((2, 13))
+        self._fy = np.zeros(13)
+        self._fdy = np.zeros(13)
+        self._u = np.zeros(13)
+        self._g1 = np.ascontiguousarray(allocation_matrix(vehicle))
+        self._g1inv = np.ascontiguousarray(np.linalg.inv(self._g1))
+        self._g2 = np.ascontiguousarray(yaw_inertia_matrix(vehicle))
+        inertia = np.asarray(vehicle.inertia_kg_m2, dtype=float)
+        self._inertia = np.ascontiguousarray(np.diag(inertia) if inertia.ndim == 2 else inertia)
+        self._kx = np.ascontiguousarray(gains.k_x, dtype=float)
+        self._kv = np.ascontiguousarray(gains.k_v, dtype=float)
+        self._ka = np.ascontiguousarray(gains.k_a, dtype=float)
+        self._kxi = np.ascontiguousarray(gains.k_xi, dtype=float)
+        self._kom = np.ascontiguousarray(gains.k_omega, dtype=float)
+        self._tmax = THRUST_HEADROOM * vehicle.max_total_thrust_n
+        self._tmin = max(MIN_THRUST_FRACTION * vehicle.max_total_thrust_n,
+                         4.0 * vehicle.thrust_coefficient * vehicle.rotor_speed_min_rad_s ** 2)
+        self._out_w = np.zeros(4)
+        self._diag = np.zeros(_N_DIAG)
+        self._is_reset = False
+
+    # ------------------------------------------------------------------
+    def reset(self, measurement: Measurement) -> None:
+        """Initialise the filters at rest on ``measurement`` (call before the first :meth:`update`)."""
+        q = _check_vector(measurement.quaternion, 4, "measurement.quaternion")
+        rot = _quat_to_rot(q)
+        acc = _check_vector(measurement.accel_frd, 3, "measurement.accel_frd")
+        rotor = _check_vector(measurement.rotor_speeds_rad_s, 4, "measurement.rotor_speeds_rad_s")
+        u = np.zeros(13)
+        u[0:3] = rot @ acc
+        u[2] += GRAVITY_M_S2
+        u[3:6] = -(self.vehicle.thrust_coefficient * float(rotor @ rotor) / self.vehicle.mass_kg) * rot[:, 2]
+        u[6:9] = _check_vector(measurement.gyro_frd, 3, "measurement.gyro_frd")
+        u[9:13] = rotor
+        filter_reset(self._fstate, u, self._fa, self._fy, self._fdy)
+        self._out_w[:] = rotor
+        self._is_reset = True
+
+    def update(self, measurement: Measurement, reference: ReferenceSample) -> np.ndarray:
+        """One control period: normalised motor commands u ∈ [0, 1]⁴ (``ffcommon.actuators`` mapping).
+
+        Raises
+        ------
+        ControllerNotResetError
+            If :meth:`reset` was not called first.
+        """
+        if not self._is_reset:
+            raise ControllerNotResetError(type(self).__name__)
+        m = measurement
+        _indi_kernel(np.ascontiguousarray(m.accel_frd, dtype=float), np.ascontiguousarray(m.gyro_frd, dtype=float),
+                     np.ascontiguousarray(m.position_ned, dtype=float),
+                     np.ascontiguousarray(m.velocity_ned, dtype=float),
+                     np.ascontiguousarray(m.quaternion, dtype=float),
+                     np.ascontiguousarray(m.rotor_speeds_rad_s, dtype=float),
+                     np.ascontiguousarray(reference.position, dtype=float),
+                     np.ascontiguousarray(reference.yaw, dtype=float),
+                     self._kx, self._kv, self._ka, self._kxi, self._kom, bool(self.gains.feedforward),
+                     float(self.vehicle.mass_kg), self._inertia, self._g1, self._g1inv, self._g2,
+                     float(self.vehicle.motor_time_constant_s), float(self.gains.motor_speed_gain),
+                     float(self.vehicle.rotor_speed_min_rad_s),
+                     float(self.vehicle.rotor_speed_max_rad_s), float(self.vehicle.thrust_coefficient),
+                     self._tmax, self._tmin, float(self.vehicle.max_tilt_rad),
+                     self._fa, self._fb, self._fc, self._fstate, self._fy, self._fdy, self._u,
+                     self._out_w, self._diag)
+        return normalised_command(self._out_w, self.vehicle)
+
+    # ------------------------------------------------------------------
+    @property
+    def diagnostics(self) -> IndiDiagnostics:
+        """What the last update commanded (thrust, saturation, tilt, flatness flags, ω_c)."""
+        d = self._diag
+        return IndiDiagnostics(thrust_n=float(d[_D_THRUST]),
+                               thrust_fraction=float(d[_D_THRUST] / self.vehicle.max_total_thrust_n),
+                               saturated=bool(d[_D_SAT] > 0.5), yaw_moment_scale=float(d[_D_YAW_SCALE]),
+                               commanded_tilt_rad=float(d[_D_TILT]), flatness_flags=int(d[_D_FLAGS]),
+                               rotor_speed_command_rad_s=self._out_w.copy())
+
+    @property
+    def filtered_acceleration_ned(self) -> np.ndarray:
+        """a_f: filtered acceleration (m/s², NED)."""
+        return self._fy[0:3].copy()
+
+    @property
+    def filtered_thrust_vector_ned(self) -> np.ndarray:
+        """(τ b_z)_f: filtered specific-thrust vector from the rotor speeds (m/s², NED)."""
+        return self._fy[3:6].copy()
+
+    @property
+    def filtered_rotor_speeds_rad_s(self) -> np.ndarray:
+        """ω_f (rad/s)."""
+        return self._fy[9:13].copy()
