@@ -1,0 +1,1 @@
+"""In-process harnesses and benchmark scripts that join several roles."""

@@ -1,0 +1,74 @@
+"""Pre-solve checks that turn hopeless problems into clear, typed reasons (pure math)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ffcommon.frames import GRAVITY_M_S2
+from ffcommon.mission import Obstacle
+from groundstation.planner.errors import (FormationSeparationError, PlanInfeasibleError, ThrustLimitError,
+                                          WaypointInObstacleError)
+from groundstation.planner.model import ObstacleSpec, PlanningProblem
+
+
+def grow_obstacles(obstacles: tuple[Obstacle, ...], box_half_extent_m: np.ndarray, margin_m: float) -> tuple[ObstacleSpec, ...]:
+    """Grow every face by the box's support ``Σ_a |n_a| h_a`` plus the margin (a superset of the Minkowski sum)."""
+    out = []
+    for o in obstacles:
+        grown = o.offsets + np.abs(o.normals) @ box_half_extent_m + margin_m
+        out.append(ObstacleSpec(o.name, o.normals.copy(), o.offsets.copy(), grown))
+    return tuple(out)
+
+
+def check_points_clear(problem: PlanningProblem, points: list[tuple[str, np.ndarray]]) -> None:
+    """Raise :class:`WaypointInObstacleError` for the first fixed point inside a grown obstacle."""
+    h = problem.box_half_extent_m + problem.margin_m
+    for where, p in points:
+        for obs in problem.obstacles:
+            if np.all(obs.normals @ p <= obs.grown_offsets_m + 1e-9):
+                raise WaypointInObstacleError(where, obs.name, tuple(float(x) for x in p), tuple(float(x) for x in h))
+
+
+def check_points_in_workspace(problem: PlanningProblem, points: list[tuple[str, np.ndarray]]) -> None:
+    """Raise :class:`PlanInfeasibleError` when a fixed point lies outside the allowed workspace."""
+    for where, p in points:
+        if np.any(p < problem.workspace_min_m) or np.any(p > problem.workspace_max_m):
+            raise PlanInfeasibleError(f"{where} at {list(map(float, p))} is outside the workspace "
+                                      f"{list(map(float, problem.workspace_min_m))}..{list(map(float, problem.workspace_max_m))} "
+                                      "(for the mission phase: shrunk by the formation offsets)")
+
+
+def check_separated(where: str, ids: list[int], points: np.ndarray, separation_m: np.ndarray) -> None:
+    """Raise :class:`FormationSeparationError` when two fixed points are closer than the separation on every axis."""
+    for a in range(len(ids)):
+        for b in range(a + 1, len(ids)):
+            d = np.abs(points[a] - points[b])
+            if np.all(d < separation_m + 1e-9):
+                raise FormationSeparationError(where, ids[a], ids[b], tuple(float(x) for x in d),
+                                               tuple(float(x) for x in separation_m))
+
+
+def check_thrust_time(problem: PlanningProblem) -> None:
+    """A necessary condition: rest-to-rest over distance D in time T needs a peak acceleration of at least 4D/T².
+
+    Raises
+    ------
+    ThrustLimitError
+        When even that bound exceeds what the thrust can give (``T_max/m + g``).
+    """
+    veh = problem.vehicle
+    a_max = veh.max_total_thrust_n / veh.mass_kg + GRAVITY_M_S2
+    breaks = np.concatenate([[0.0], np.cumsum(problem.durations_s)])
+    for task in problem.tasks:
+        fixed = [i for i in range(len(breaks)) if not np.any(np.isnan(task.positions_m[i]))]
+        for i, j in zip(fixed[:-1], fixed[1:]):
+            dist = float(np.linalg.norm(task.positions_m[j] - task.positions_m[i]))
+            dt = breaks[j] - breaks[i]
+            rest = (i == 0 and task.rest_start) and (j == len(breaks) - 1 and task.rest_end)
+            if not rest:
+                continue  # intermediate waypoints leave the velocity free: no simple bound
+            need = 4.0 * dist / dt ** 2
+            if need > a_max:
+                raise ThrustLimitError(task.vehicle_id, "thrust", veh.mass_kg * need, veh.max_total_thrust_n, breaks[i],
+                                       f"{dist:.2f} m rest to rest in {dt:.2f} s needs at least {need:.1f} m/s^2; "
+                                       "give the phase more time")

@@ -1,0 +1,307 @@
+"""Fast mode: choose the binaries by conflict-driven heuristics, then solve convex QPs.
+
+The MIQP's binaries pick, for every piece of time, one face per obstacle
+and one separating axis and side per pair. This mode:
+
+1. solves the unconstrained minimum-snap QP (its cost is a proven lower
+   bound of the MIQP); if its curve already satisfies every disjunction on
+   the control points, it *is* the MIQP optimum;
+2. otherwise reads the faces off a guide: a grid path around the obstacles
+   for vehicles whose unconstrained curve hits one, and for colliding pairs
+   one of a few deconfliction rules (least violated axis, pass on the right
+   of the closest approach, altitude layers by id);
+3. for each rule, a phase-1 QP with one slack per disjunction finds a
+   feasible choice (disjunctions that still need slack are re-chosen from
+   the current solution), then the hard QP; then local improvement:
+   re-choose every disjunction as the option the current solution satisfies
+   best (the current solution stays feasible, so the cost never rises) and
+   re-solve until nothing changes;
+4. keeps the cheapest plan.
+
+Every QP imposes the chosen half-spaces on Bernstein control points, so the
+result is collision-free in continuous time by construction (and then
+proven so by :mod:`certificate`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.planner import bernstein, qp
+from groundstation.planner.errors import PlanInfeasibleError, SolverFailedError, SolverTimeoutError
+from groundstation.planner.guide import GridGuide, timed_guide
+from groundstation.planner.model import Group, GroupRows, PlanningProblem, collision_groups, group_rows, option_margins
+
+SLACK_TOL_M = 1e-7
+"""A disjunction whose phase-1 slack is below this counts as satisfied (the hard QP then re-solves without slack)."""
+SAMPLES_PER_PIECE = 9
+"""Guide samples per piece when reading faces off a guide."""
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """Output of a fast or exact solve (position part; yaw is added by the driver)."""
+
+    x: np.ndarray
+    """Decision vector."""
+    position_cost: float
+    """``xᵀ P x``."""
+    lower_bound: float
+    """Proven lower bound of the optimal position cost."""
+    n_binaries: int
+    """Binaries of the MIQP (fixed here by the heuristic)."""
+    status: str
+    """``"optimal"`` or ``"feasible"``."""
+    solver: str
+    """Solver(s) used."""
+    detail: str
+    """Which rule won, how many QPs."""
+
+
+def positions_at(problem: PlanningProblem, x: np.ndarray, vehicle: int, times: np.ndarray) -> np.ndarray:
+    """Positions of one vehicle at phase times ``times`` (s), shape (len, 3)."""
+    c = problem.coefficients(x)[vehicle]
+    breaks = np.concatenate([[0.0], np.cumsum(problem.durations_s)])
+    k = np.clip(np.searchsorted(breaks, times, side="right") - 1, 0, problem.n_segments - 1)
+    s = np.clip((times - breaks[k]) / problem.durations_s[k], 0.0, 1.0)
+    out = np.empty((len(times), 3))
+    for seg in range(problem.n_segments):
+        sel = k == seg
+        if np.any(sel):
+            out[sel] = bernstein.evaluate(c[seg], s[sel]).T
+    return out
+
+
+class _Context:
+    """Everything the fast mode reuses between QPs."""
+
+    def __init__(self, problem: PlanningProblem) -> None:
+        self.problem = problem
+        self.base = qp.qp_base(problem)
+        self.groups: list[Group] = collision_groups(problem)
+        self.rows: GroupRows = group_rows(problem, self.groups)
+        self.n_options = int(sum(len(g.offsets) for g in self.groups))
+        self.starts = self.rows.option_start
+        self.breaks = np.concatenate([[0.0], np.cumsum(problem.durations_s)])
+        self.qp_count = 0
+
+    def piece_times(self, g: Group) -> np.ndarray:
+        t0 = self.breaks[g.segment]
+        dur = self.problem.durations_s[g.segment]
+        return t0 + dur * (g.piece[0] + (g.piece[1] - g.piece[0]) * np.linspace(0.0, 1.0, SAMPLES_PER_PIECE))
+
+    def best_options(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per group: option with the largest margin on the control points of ``x``, and that margin."""
+        marg = option_margins(self.rows, x, self.n_options)
+        best = np.empty(len(self.groups), dtype=int)
+        val = np.empty(len(self.groups))
+        for g, grp in enumerate(self.groups):
+            m = marg[self.starts[g]:self.starts[g] + len(grp.offsets)]
+            best[g] = int(np.argmax(m))
+            val[g] = m[best[g]]
+        return best, val
+
+    def solve_assignment(self, choice: np.ndarray, slack_weight: float | None, deadline: float) -> qp.QpResult:
+        chosen = np.zeros(self.n_options, dtype=bool)
+        chosen[self.starts + choice] = True
+        mask = chosen[self.rows.option_id]
+        a = self.rows.a[mask]
+        b = self.rows.b[mask]
+        budget = max(deadline - time.perf_counter(), 0.05)
+        self.qp_count += 1
+        if slack_weight is None:
+            return qp.solve(self.base, a, b, time_limit_s=budget)
+        return qp.solve(self.base, a, b, slack_of_row=self.rows.group[mask], n_slack=len(self.groups),
+                        slack_weight=slack_weight, time_limit_s=budget)
+
+
+def _sample_choice(ctx: _Context, tracks: dict[int, np.ndarray], times: np.ndarray,
+                   groups: list[int]) -> dict[int, tuple[int, float]]:
+    """For the listed groups, option with the best margin on sampled tracks (vehicle → positions at ``times``)."""
+    out: dict[int, tuple[int, float]] = {}
+    for g in groups:
+        grp = ctx.groups[g]
+        tt = ctx.piece_times(grp)
+        q = np.stack([np.interp(tt, times, tracks[grp.vehicle][:, a]) for a in range(3)], axis=1)
+        if grp.other >= 0:
+            q = q - np.stack([np.interp(tt, times, tracks[grp.other][:, a]) for a in range(3)], axis=1)
+        m = np.min(q @ grp.normals.T - grp.offsets, axis=0)
+        out[g] = (int(np.argmax(m)), float(np.max(m)))
+    return out
+
+
+def _pair_rule_choices(ctx: _Context, rule: str, x_ref: np.ndarray, times: np.ndarray, tracks: dict[int, np.ndarray],
+                       conflict: np.ndarray) -> dict[int, int]:
+    """Options for the conflicting pair groups under a deconfliction rule."""
+    out: dict[int, int] = {}
+    by_pair: dict[tuple[int, int], list[int]] = {}
+    for g in np.nonzero(conflict)[0]:
+        grp = ctx.groups[g]
+        if grp.kind == "pair":
+            by_pair.setdefault((grp.vehicle, grp.other), []).append(int(g))
+    dt = times[1] - times[0]
+    for (v, w), gs in by_pair.items():
+        delta = tracks[v] - tracks[w]
+        normals = ctx.groups[gs[0]].normals
+        if rule == "layers":
+            # v < w: v flies above w (NED: smaller z), option −e_z on p_v − p_w.
+            option = int(np.argmin(normals @ np.array([0.0, 0.0, 1.0])))
+        else:
+            k = int(np.argmin(np.max(np.abs(delta), axis=1)))
+            vel = np.gradient(delta, dt, axis=0)[k]
+            d = delta[k]
+            speed = np.linalg.norm(vel)
+            u = d - (d @ vel) / speed ** 2 * vel if speed > 1e-9 else d.copy()
+            if np.linalg.norm(u[:2]) < 0.25 * float(np.min(ctx.problem.separation_m)):
+                u = np.cross(np.array([0.0, 0.0, 1.0]), vel) if speed > 1e-9 else np.array([0.0, 1.0, 0.0])
+            u[2] = 0.0
+            if np.linalg.norm(u) < 1e-12:
+                u = np.array([0.0, 1.0, 0.0])
+            option = int(np.argmax(normals @ u))
+        for g in gs:
+            out[g] = option
+    return out
+
+
+def _local_search(ctx: _Context, choice: np.ndarray, hard: qp.QpResult,
+                  deadline: float) -> tuple[np.ndarray, qp.QpResult]:
+    """First-improvement search over single switches of binding disjunctions.
+
+    A disjunction binds when its chosen half-space touches the solution's
+    control points; switching it to another option (and letting the QP move
+    the curve) is the move the MIQP's branching would consider next. Stops at
+    a local optimum or at ``deadline``.
+    """
+    improved = True
+    while improved and time.perf_counter() < deadline:
+        improved = False
+        marg = option_margins(ctx.rows, hard.x, ctx.n_options)
+        chosen_margin = marg[ctx.starts + choice]
+        binding = np.nonzero(chosen_margin < 1e-4)[0]
+        for g in binding:
+            grp = ctx.groups[g]
+            for o in range(len(grp.offsets)):
+                if o == choice[g] or time.perf_counter() > deadline:
+                    continue
+                trial_choice = choice.copy()
+                trial_choice[g] = o
+                trial = ctx.solve_assignment(trial_choice, None, deadline)
+                if trial.x is not None and trial.cost < hard.cost * (1.0 - 1e-6):
+                    choice, hard = trial_choice, trial
+                    improved = True
+                    break
+            if improved:
+                break
+    return choice, hard
+
+
+def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budget_s: float = 1.0) -> SolveResult:
+    """Solve ``problem`` in fast mode.
+
+    Parameters
+    ----------
+    problem
+        The problem.
+    time_limit_s
+        Hard wall-time limit (s).
+    search_budget_s
+        Wall time (s) the local search may spend per deconfliction rule.
+
+    Raises
+    ------
+    SolverFailedError
+        When even the unconstrained QP fails (inconsistent boundary conditions).
+    PlanInfeasibleError
+        When no rule leads to a feasible choice of the disjunctions.
+    SolverTimeoutError
+        When the time limit ends the search before any feasible choice.
+    """
+    deadline = time.perf_counter() + time_limit_s
+    ctx = _Context(problem)
+    ref = qp.solve(ctx.base, time_limit_s=time_limit_s)
+    ctx.qp_count += 1
+    if ref.x is None:
+        raise SolverFailedError("Clarabel", f"unconstrained minimum-snap QP: {ref.status}")
+    lower = ref.cost
+    n_bin = ctx.n_options
+    if not ctx.groups:
+        return SolveResult(ref.x, ref.cost, lower, 0, "optimal", "Clarabel", "no disjunctions")
+    ref_best, ref_val = ctx.best_options(ref.x)
+    conflict = ref_val < 0.0
+    if not np.any(conflict):
+        return SolveResult(ref.x, ref.cost, lower, n_bin, "optimal", "Clarabel",
+                           "unconstrained optimum satisfies every disjunction")
+
+    times = np.linspace(0.0, problem.duration_s, max(200, int(problem.duration_s * 50)) + 1)
+    ref_tracks = {v: positions_at(problem, ref.x, v, times) for v in range(problem.n_vehicles)}
+    tracks = dict(ref_tracks)
+    obstacle_conflict = {ctx.groups[g].vehicle for g in np.nonzero(conflict)[0] if ctx.groups[g].kind == "obstacle"}
+    if obstacle_conflict:
+        grid = GridGuide(problem)
+        for v in obstacle_conflict:
+            tracks[v] = timed_guide(grid, ctx.breaks, problem.tasks[v].positions_m, ref_tracks[v], times)
+    base_choice = ref_best.copy()
+    obs_groups = [g for g, grp in enumerate(ctx.groups) if grp.kind == "obstacle" and grp.vehicle in obstacle_conflict]
+    for g, (o, _) in _sample_choice(ctx, tracks, times, obs_groups).items():
+        base_choice[g] = o
+
+    pair_conflicts = any(ctx.groups[g].kind == "pair" for g in np.nonzero(conflict)[0])
+    rules = ["least_violated", "pass_right", "layers"] if pair_conflicts else ["guide"]
+    scale = ctx.base.cost_scale
+    best: qp.QpResult | None = None
+    best_rule = ""
+    log: list[str] = []
+    for rule in rules:
+        if time.perf_counter() > deadline:
+            break
+        choice = base_choice.copy()
+        if rule in ("pass_right", "layers"):
+            for g, o in _pair_rule_choices(ctx, rule, ref.x, times, tracks, conflict).items():
+                choice[g] = o
+        weight = 1e3 * max(ref.cost * scale, 1e-6)
+        feasible = None
+        for _ in range(8):
+            if time.perf_counter() > deadline:
+                break
+            res = ctx.solve_assignment(choice, weight, deadline)
+            if res.x is None:
+                break
+            bad = res.slack > SLACK_TOL_M
+            if not np.any(bad):
+                feasible = res
+                break
+            new_best, _ = ctx.best_options(res.x)
+            changed = bad & (new_best != choice)
+            choice[changed] = new_best[changed]
+            weight *= 10.0
+        if feasible is None:
+            log.append(f"{rule}: no feasible choice")
+            continue
+        hard = ctx.solve_assignment(choice, None, deadline)
+        if hard.x is None:
+            log.append(f"{rule}: hard QP {hard.status}")
+            continue
+        for _ in range(6):
+            if time.perf_counter() > deadline:
+                break
+            new_choice, val = ctx.best_options(hard.x)
+            if np.all(new_choice == choice) or np.any(val < -1e-7):
+                break
+            trial = ctx.solve_assignment(new_choice, None, deadline)
+            if trial.x is None or trial.cost >= hard.cost * (1.0 - 1e-9):
+                break
+            choice, hard = new_choice, trial
+        choice, hard = _local_search(ctx, choice, hard, min(deadline, time.perf_counter() + search_budget_s))
+        log.append(f"{rule}: {hard.cost:.6g}")
+        if best is None or hard.cost < best.cost:
+            best, best_rule = hard, rule
+    if best is None:
+        if time.perf_counter() > deadline:
+            raise SolverTimeoutError("fast mode", time_limit_s, float("inf"), "; ".join(log))
+        raise PlanInfeasibleError("fast mode found no collision-free choice of faces/axes "
+                                  f"({'; '.join(log)}); try exact mode, more time, or a wider obstacle gap")
+    return SolveResult(best.x, best.cost, lower, n_bin, "feasible", "Clarabel",
+                       f"rule {best_rule}; {ctx.qp_count} QPs; " + "; ".join(log))

@@ -1,0 +1,92 @@
+"""Mission phase: the leader through the waypoints to the target, avoiding obstacles with the whole formation's box."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ffcommon.mission import Mission
+from groundstation.planner.checks import (check_points_clear, check_points_in_workspace, check_thrust_time,
+                                          grow_obstacles)
+from groundstation.planner.driver import solve_problem
+from groundstation.planner.errors import PlanInfeasibleError
+from groundstation.planner.model import PlanningProblem, VehicleTask
+from groundstation.planner.plan import Plan
+
+
+def formation_box_half_extent(mission: Mission) -> np.ndarray:
+    """Half extents (m) of the box around the leader's reference that holds every vehicle of the formation.
+
+    Vehicle box + the largest |formation offset| per axis + the tracking-error
+    bound (the obstacle margin is added separately).
+    """
+    offs = np.array([m.formation_offset_m for m in mission.team.members])
+    return (mission.vehicle.body_half_extent_m + np.max(np.abs(offs), axis=0)
+            + mission.planner.tracking_error_bound_m)
+
+
+def mission_problem(mission: Mission) -> PlanningProblem:
+    """The mission-phase problem: J = J_1 (leader only), through the waypoints at their times, rest at both ends.
+
+    Segments: one per waypoint gap, or ``[planner] mission_intervals`` in
+    total spread over the gaps (at least one each). The leader's workspace is
+    the mission workspace shrunk by the formation offsets, so every follower
+    stays inside it too.
+    """
+    if mission.mission_phase is None:
+        raise ValueError(f"{mission.path}: the mission has no mission_phase")
+    mp = mission.mission_phase
+    pl = mission.planner
+    times = np.array([w.time_s for w in mp.waypoints])
+    gaps = np.diff(times)
+    per_gap = np.ones(len(gaps), dtype=int)
+    if pl.mission_intervals > len(gaps):
+        per_gap = np.maximum(1, np.round(gaps / gaps.sum() * pl.mission_intervals)).astype(int)
+    durations = np.concatenate([np.full(n, g / n) for g, n in zip(gaps, per_gap)])
+    nb = len(durations) + 1
+    pos = np.full((nb, 3), np.nan)
+    yaw = np.full(nb, np.nan)
+    brk = np.concatenate([[0], np.cumsum(per_gap)])
+    for w, b in zip(mp.waypoints, brk):
+        pos[b] = w.position_m
+        yaw[b] = w.yaw_rad
+    leader = mission.team.leader
+    offs = np.array([m.formation_offset_m for m in mission.team.members])
+    h = formation_box_half_extent(mission)
+    problem = PlanningProblem(
+        phase="mission", durations_s=durations, order=pl.order, pieces_per_segment=pl.samples_per_interval,
+        tasks=(VehicleTask(leader, 1.0, pos, yaw),),
+        obstacles=grow_obstacles(mission.obstacles, h, pl.obstacle_margin_m),
+        box_half_extent_m=h, margin_m=pl.obstacle_margin_m, separation_m=pl.vehicle_separation_m.copy(),
+        workspace_min_m=pl.workspace_min_m - np.min(offs, axis=0),
+        workspace_max_m=pl.workspace_max_m - np.max(offs, axis=0),
+        position_weight=pl.position_weight, yaw_weight=pl.yaw_weight, vehicle=mission.vehicle, offsets_m=offs)
+    points = [(f"mission_phase.waypoint[{k}]", w.position_m) for k, w in enumerate(mp.waypoints)]
+    check_points_in_workspace(problem, points)
+    check_points_clear(problem, points)
+    for member in mission.team.members:
+        p = mp.waypoints[-1].position_m + member.formation_offset_m
+        if not mp.target.contains(p):
+            raise PlanInfeasibleError(f"vehicle {member.id} would hover at {list(map(float, p))}, outside the target "
+                                      f"area (centre {list(map(float, mp.target.center_m))}, half extents "
+                                      f"{list(map(float, mp.target.half_extent_m))})")
+    check_thrust_time(problem)
+    return problem
+
+
+class MissionPhasePlanner:
+    """Plans the leader's mission phase.
+
+    Parameters
+    ----------
+    mission
+        A validated mission with a ``mission_phase``.
+    """
+
+    def __init__(self, mission: Mission) -> None:
+        self.mission = mission
+
+    def plan(self, mode: str | None = None, solver: str | None = None, time_limit_s: float | None = None) -> Plan:
+        """Build and solve; see :meth:`FormationPhasePlanner.plan`."""
+        return solve_problem(lambda: mission_problem(self.mission), mode or self.mission.planner.mode,
+                             solver or self.mission.planner.solver,
+                             time_limit_s if time_limit_s is not None else self.mission.planner.time_limit_s)
