@@ -42,3 +42,20 @@ class TrajectoryFileError(FormflightError, ValueError):
         self.reason = reason
         self.detail = detail
         super().__init__(f"trajectory file rejected ({reason}): {detail}")
+
+
+class KeyFileError(FormflightError, ValueError):
+    """A MAVLink signing key file is missing, unreadable, badly formed or too open.
+
+    Attributes
+    ----------
+    path
+        The key file.
+    problem
+        What is wrong, in words (with what to do next where there is something to do).
+    """
+
+    def __init__(self, path: object, problem: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")

@@ -1,0 +1,182 @@
+"""The agent's parameter table, served over the MAVLink parameter protocol.
+
+A small typed table: each parameter has a name (at most 16 characters, as
+``PARAM_VALUE.param_id``), a type (INT32 or REAL32), limits and a unit. The
+agent registers what it exposes (identity, gains, failsafe settings) and may
+attach a callback that applies a new value. Values travel in the float
+``param_value`` field with the *bytewise* encoding of the MAVLink spec (an
+INT32 is the same four bytes reinterpreted), which is what PX4, MAVSDK and
+QGroundControl default to.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from enum import IntEnum
+
+from ffcommon.mission import Mission
+from onboard.errors import ParamError
+from onboard.phases import FailsafeAction, FailsafeSettings
+
+MAX_NAME = 16
+
+
+class ParamType(IntEnum):
+    """The MAV_PARAM_TYPE values used here."""
+
+    INT32 = 6
+    REAL32 = 9
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter's definition."""
+
+    name: str
+    """Name, at most 16 ASCII characters (upper case by convention)."""
+    type: ParamType
+    """Wire type."""
+    default: float
+    """Initial value (an integer for INT32)."""
+    minimum: float
+    """Smallest accepted value, in the parameter's unit."""
+    maximum: float
+    """Largest accepted value, in the parameter's unit."""
+    unit: str
+    """Unit (``"m"``, ``"s"``, ``"1/s^2"``, ``""`` for enums and ids)."""
+    description: str
+    """What it does."""
+    read_only: bool = False
+    """Whether PARAM_SET is refused."""
+
+
+def encode_value(ptype: ParamType, value: float) -> float:
+    """The float that goes into ``param_value`` (bytewise for INT32)."""
+    if ptype == ParamType.INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_value(ptype: int, raw: float) -> float:
+    """Inverse of :func:`encode_value` for a received ``param_value``."""
+    if ptype == ParamType.INT32:
+        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+    return float(raw)
+
+
+class ParamTable:
+    """Ordered, typed parameters with validation and change callbacks."""
+
+    def __init__(self) -> None:
+        self._specs: list[ParamSpec] = []
+        self._index: dict[str, int] = {}
+        self._values: list[float] = []
+        self._on_change: list[Callable[[str, float], None] | None] = []
+
+    def register(self, spec: ParamSpec, on_change: Callable[[str, float], None] | None = None) -> None:
+        """Add a parameter; ``on_change(name, value)`` runs after each accepted set."""
+        if not spec.name or len(spec.name) > MAX_NAME or not spec.name.isascii():
+            raise ParamError(spec.name, f"names are 1..{MAX_NAME} ASCII characters")
+        if spec.name in self._index:
+            raise ParamError(spec.name, "registered twice")
+        self._check(spec, spec.default)
+        self._index[spec.name] = len(self._specs)
+        self._specs.append(spec)
+        self._values.append(float(spec.default))
+        self._on_change.append(on_change)
+
+    def __len__(self) -> int:
+        return len(self._specs)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._index
+
+    def __iter__(self) -> Iterator[ParamSpec]:
+        return iter(self._specs)
+
+    def index_of(self, name: str) -> int:
+        """Position of ``name`` (the ``param_index`` on the wire)."""
+        try:
+            return self._index[name]
+        except KeyError:
+            raise ParamError(name, "no such parameter") from None
+
+    def spec(self, name_or_index: str | int) -> ParamSpec:
+        """The definition of a parameter by name or index."""
+        if isinstance(name_or_index, int):
+            if not 0 <= name_or_index < len(self._specs):
+                raise ParamError(f"#{name_or_index}", f"index out of range 0..{len(self._specs) - 1}")
+            return self._specs[name_or_index]
+        return self._specs[self.index_of(name_or_index)]
+
+    def get(self, name: str) -> float:
+        """Current value."""
+        return self._values[self.index_of(name)]
+
+    def set(self, name: str, value: float) -> float:
+        """Validate and store ``value``; returns the stored value.
+
+        Raises
+        ------
+        ParamError
+            Unknown, read-only, not finite, not an integer for INT32, or out of limits.
+        """
+        i = self.index_of(name)
+        spec = self._specs[i]
+        if spec.read_only:
+            raise ParamError(name, "is read-only")
+        self._check(spec, value)
+        self._values[i] = float(value)
+        callback = self._on_change[i]
+        if callback is not None:
+            callback(name, float(value))
+        return self._values[i]
+
+    @staticmethod
+    def _check(spec: ParamSpec, value: float) -> None:
+        if not math.isfinite(value):
+            raise ParamError(spec.name, f"value {value} is not finite")
+        if spec.type == ParamType.INT32 and value != int(value):
+            raise ParamError(spec.name, f"value {value} is not an integer")
+        if not spec.minimum <= value <= spec.maximum:
+            raise ParamError(spec.name, f"value {value:g} outside [{spec.minimum:g}, {spec.maximum:g}] {spec.unit}".rstrip())
+
+
+def standard_parameters(mission: Mission, vehicle_id: int, failsafe: FailsafeSettings | None = None) -> ParamTable:
+    """The parameters every agent exposes: identity, take-off, failsafes and INDI gains.
+
+    Names follow PX4 where MAVSDK looks for one (``MIS_TAKEOFF_ALT`` is what
+    MAVSDK's ``set_takeoff_altitude`` writes); the rest are prefixed ``FF_``,
+    ``FS_`` and ``IND_``. The agent may attach callbacks with its own table.
+    """
+    fs = failsafe if failsafe is not None else FailsafeSettings()
+    t = ParamTable()
+    leader = mission.team.leader
+    actions = max(a.value for a in FailsafeAction)
+    t.register(ParamSpec("SYSID_THISMAV", ParamType.INT32, vehicle_id, 1, 250, "", "MAVLink system id of this vehicle", True))
+    t.register(ParamSpec("FF_IS_LEADER", ParamType.INT32, int(vehicle_id == leader), 0, 1, "", "1 if this vehicle leads the team", True))
+    t.register(ParamSpec("FF_LEADER_ID", ParamType.INT32, leader, 1, 250, "", "System id of the team leader", True))
+    t.register(ParamSpec("MIS_TAKEOFF_ALT", ParamType.REAL32, mission.takeoff.altitude_m, 0.5, 50.0, "m",
+                         "Take-off altitude above ground used when NAV_TAKEOFF gives none"))
+    t.register(ParamSpec("FF_CLIMB_TIME", ParamType.REAL32, mission.takeoff.climb_time_s, 0.5, 60.0, "s", "Take-off climb duration"))
+    t.register(ParamSpec("FS_GCS_TIMEOUT", ParamType.REAL32, fs.gcs_loss_timeout_s, 0.5, 60.0, "s",
+                         "No GCS heartbeat for this long means the GCS link is lost"))
+    t.register(ParamSpec("FS_GCS_ACTION", ParamType.INT32, int(fs.gcs_loss_action), 0, actions, "",
+                         "GCS link loss: 0 continue, 1 hold, 2 land, 3 hold then land"))
+    t.register(ParamSpec("FS_OBS_ACTION", ParamType.INT32, int(fs.observer_loss_action), 0, actions, "",
+                         "Observer not converged: 0 continue, 1 hold, 2 land, 3 hold then land"))
+    t.register(ParamSpec("FS_HOLD_LAND_T", ParamType.REAL32, fs.hold_then_land_s, 0.0, 600.0, "s", "Hold time before landing (action 3)"))
+    t.register(ParamSpec("FS_GEOF_ACTION", ParamType.INT32, int(fs.geofence_action), 0, actions, "", "Geofence breach action"))
+    t.register(ParamSpec("FF_LAND_SPEED", ParamType.REAL32, fs.land_speed_m_s, 0.1, 5.0, "m/s", "Landing descent speed"))
+    gains = mission.controller.indi
+    for key, label, unit in (("k_x", "KX", "1/s^2"), ("k_v", "KV", "1/s"), ("k_a", "KA", ""),
+                             ("k_xi", "KXI", "1/s^2"), ("k_omega", "KOM", "1/s")):
+        values = getattr(gains, key)
+        for axis, value in zip("XYZ", values):
+            t.register(ParamSpec(f"IND_{label}_{axis}", ParamType.REAL32, float(value), 0.0, 1.0e4, unit,
+                                 f"INDI gain {key} along {axis}"))
+    t.register(ParamSpec("IND_FILT_HZ", ParamType.REAL32, gains.filter_cutoff_hz, 1.0, 500.0, "Hz", "INDI filter cut-off"))
+    return t

@@ -1,0 +1,102 @@
+"""Helpers for the wire-2 tests: test missions on private ports, agent server processes, trajectory files.
+
+Ports of these tests: 23000–23999 (see the test files for each one's block).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ffcommon import trajfile
+from ffcommon.mission import load_mission
+from ffcommon.polynomial import PiecewisePolynomial
+from groundstation.keys import mission_signing_keys
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def make_mission(tmp: Path, base_port: int, *, signing: bool = True, source: str = "case_study",
+                 keys: bool = True) -> Path:
+    """Copy a shipped mission into ``tmp`` with GCS ports ``base_port + id``, its own keystore and signing on/off."""
+    text = (ROOT / "missions" / f"{source}.toml").read_text(encoding="utf-8")
+    text = re.sub(r"(?ms)^\[security\].*?(?=^\[|\Z)", "", text)
+    if re.search(r"(?m)^gcs_base_port\s*=", text):
+        text = re.sub(r"(?m)^gcs_base_port\s*=.*$", f"gcs_base_port = {base_port}", text)
+    else:
+        text = re.sub(r"(?m)^\[team\]\s*$", f"[team]\ngcs_base_port = {base_port}", text, count=1)
+    text += f'\n[security]\nkeystore = "keys"\nsigning = {"true" if signing else "false"}\n'
+    path = tmp / f"{source}_{base_port}.toml"
+    path.write_text(text, encoding="utf-8")
+    if keys and signing:
+        mission_signing_keys(load_mission(path))
+    return path
+
+
+class ServerProcess:
+    """``python -m onboard.gcs_server`` as a child process (a real agent-side server on real UDP)."""
+
+    def __init__(self, mission: Path, vehicle_id: int, staging: Path, *extra: str) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen([sys.executable, "-m", "onboard.gcs_server", "--mission", str(mission),
+                                      "--id", str(vehicle_id), "--staging", str(staging), *extra],
+                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        line = self.proc.stdout.readline() if self.proc.stdout else ""
+        if not line.startswith("gcs_server:"):
+            self.stop()
+            raise RuntimeError(f"server did not start: {line!r} {self.stderr}")
+        self.banner = line.strip()
+        self.stderr = ""
+
+    def alive(self) -> bool:
+        """Whether the process still runs."""
+        return self.proc.poll() is None
+
+    def stop(self) -> int:
+        """Terminate (SIGTERM) and wait; returns the exit code."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        _, err = self.proc.communicate()
+        self.stderr = err or ""
+        return self.proc.returncode
+
+    def __enter__(self) -> "ServerProcess":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def trajectory_bytes(vehicle_id: int, phase: str = "formation", *, segments: int = 2, order: int = 7,
+                     seed: int = 0, mission_name: str = "case_study") -> bytes:
+    """A valid trajectory file: smooth random Bernstein coefficients around a hover point."""
+    rng = np.random.default_rng(seed)
+    coeffs = rng.normal(0.0, 0.5, size=(segments, 4, order + 1))
+    coeffs[:, 2, :] -= 4.0
+    poly = PiecewisePolynomial(0.0, np.full(segments, 2.5), coeffs, "bernstein")
+    return trajfile.encode(trajfile.TrajectoryFile(vehicle_id=vehicle_id, phase=phase, mission_name=mission_name,
+                                                   polynomial=poly, formation_offset=np.zeros(4)))
+
+
+def wait_until(predicate: "object", timeout_s: float, pump: "object | None" = None) -> bool:
+    """Poll ``predicate()`` (calling ``pump(0.02)`` between tries) until true or timeout."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():  # type: ignore[operator]
+            return True
+        if pump is not None:
+            pump(0.02)  # type: ignore[operator]
+        else:
+            time.sleep(0.02)
+    return bool(predicate())  # type: ignore[operator]
