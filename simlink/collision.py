@@ -16,11 +16,13 @@ world axes (a separating-axis test; exact for box obstacles)::
 
 ``gap > 0`` is a clearance (a lower bound of the Euclidean distance between
 box and polytope), ``gap ≤ 0`` an overlap whose penetration depth is
-``−gap`` (the least overlap over the tested axes).
+``−gap``: the shortest translation along the tested axes that separates
+them (a vehicle centred in a wall of thickness w has depth h + w/2).
 
 Vehicle–vehicle. With per-axis separations ``d`` (``planner.vehicle_separation_m``),
 vehicles i and j are in contact when ``|Δx| < d_x`` and ``|Δy| < d_y`` and
-``|Δz| < d_z`` (``Δ = p_i − p_j``); the depth is ``min_k (d_k − |Δ_k|)``.
+``|Δz| < d_z`` (``Δ = p_i − p_j``); the depth is ``min_k (d_k − |Δ_k|)``,
+again the shortest per-axis move that restores the separation.
 """
 
 from __future__ import annotations

@@ -95,7 +95,8 @@ def test_vehicle_passing_through_a_thin_plate_between_samples_is_caught() -> Non
     c = world.collisions[0]
     assert (c.kind, c.b) == ("obstacle", "plate")
     assert c.time_s == pytest.approx((4.99 - x0) / speed, abs=world.physics_step_s)
-    assert c.depth_m == pytest.approx(0.02, abs=1e-3)  # the plate's full thickness (least overlap)
+    # Deepest with the box centred in the plate: a 0.01 + 0.01 m shift separates them.
+    assert c.depth_m == pytest.approx(0.02, abs=1e-3)
 
 
 def test_vehicles_crossing_give_one_vehicle_event_with_depth_and_separation_minimum() -> None:
