@@ -29,6 +29,7 @@ import binascii
 import math
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -156,9 +157,8 @@ class WireStats:
     """Datagrams that held no valid frame at all."""
 
 
-@dataclass(frozen=True)
-class Frame:
-    """One checked MAVLink 2 frame."""
+class Frame(NamedTuple):
+    """One checked MAVLink 2 frame (a named tuple: built thousands of times per second)."""
 
     msg_id: int
     """Message id."""

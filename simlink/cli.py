@@ -196,6 +196,7 @@ def _summary(res: RunResult, ids: Sequence[int], endpoint: HilEndpoint, hover: t
         "sim_seconds": res.sim_seconds,
         "wall_seconds": res.wall_seconds,
         "realtime_factor": res.realtime_factor,
+        "sim_cpu_us_per_step": 1e6 * res.cpu_seconds / res.steps if res.steps else 0.0,
         "start_wall_seconds": res.start_wall_seconds,
         "lost": ",".join(str(v) for v in res.lost),
         "link_events": len(res.events),

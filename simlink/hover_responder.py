@@ -24,6 +24,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ffcommon.errors import MissionError
@@ -34,6 +35,7 @@ from ffcommon.mission import VehicleParams, allocation_matrix, load_mission
 _MAV_TYPE_ONBOARD_CONTROLLER = 18
 _MAV_AUTOPILOT_INVALID = 8
 _PR_SET_PDEATHSIG = 1
+_WARM_UP = 100
 
 
 @dataclass(frozen=True)
@@ -99,13 +101,19 @@ class HoverController:
     def __init__(self, vehicle: VehicleParams, plan: HoverPlan, gains: HoverGains | None = None) -> None:
         self.plan = plan
         self.gains = gains if gains is not None else HoverGains()
-        self._m = vehicle.mass_kg
-        self._j = tuple(float(x) for x in vehicle.inertia_kg_m2)
-        self._g1inv = [list(map(float, row)) for row in np.linalg.inv(allocation_matrix(vehicle))]
-        self._wmin = vehicle.rotor_speed_min_rad_s
-        self._wmax = vehicle.rotor_speed_max_rad_s
-        self._integral = [0.0, 0.0, 0.0]
-        self._last_t: float | None = None
+        g = self.gains
+        self._params = np.concatenate([
+            [plan.start_ned[0], plan.start_ned[1], plan.start_ned[2], plan.hover_ned[0], plan.hover_ned[1],
+             plan.hover_ned[2], plan.climb_time_s, plan.yaw_rad, g.kp, g.kd, g.ki, g.integral_limit_m_s2,
+             g.attitude_natural_rad_s, g.attitude_damping, g.max_tilt_rad, vehicle.mass_kg],
+            np.asarray(vehicle.inertia_kg_m2, dtype=float),
+            [vehicle.rotor_speed_min_rad_s, vehicle.rotor_speed_max_rad_s, GRAVITY_M_S2],
+            np.linalg.inv(allocation_matrix(vehicle)).reshape(-1),
+        ])
+        self._memory = np.array([0.0, 0.0, 0.0, np.nan])
+        # compile (or load from numba's cache) now, not on the first period
+        _hover_law(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                   self._memory.copy(), self._params)
 
     def command(self, t: float, pos: tuple, vel: tuple, q: tuple, rates: tuple) -> tuple[float, float, float, float]:
         """Normalised rotor commands u ∈ [0, 1] (rotors 1..4).
@@ -121,52 +129,84 @@ class HoverController:
         rates
             Body rates (rad/s), FRD.
         """
-        g = self.gains
-        pr, vr, ar = self.plan.reference(t)
-        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
-        self._last_t = t
-        a_des = [0.0, 0.0, 0.0]
-        for k in range(3):
-            e = pr[k] - pos[k]
-            self._integral[k] = min(max(self._integral[k] + g.ki * e * dt, -g.integral_limit_m_s2), g.integral_limit_m_s2)
-            a_des[k] = ar[k] + g.kp * e + g.kd * (vr[k] - vel[k]) + self._integral[k]
-        # thrust direction: -T b_z = m (a_des - g e_z)  ⇒  b_z,des ∥ (g e_z - a_des)
-        fx, fy, fz = -a_des[0], -a_des[1], GRAVITY_M_S2 - a_des[2]
-        fz = max(fz, 0.2 * GRAVITY_M_S2)
-        horiz = math.hypot(fx, fy)
-        limit = math.tan(g.max_tilt_rad) * fz
-        if horiz > limit:
-            fx, fy = fx * limit / horiz, fy * limit / horiz
-        n = math.sqrt(fx * fx + fy * fy + fz * fz)
-        zd = (fx / n, fy / n, fz / n)
-        w, x, y, z = q
-        # rotation matrix columns of the current attitude (body-to-NED)
-        r = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-             (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-             (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
-        bz = (r[0][2], r[1][2], r[2][2])
-        thrust = self._m * (fx * bz[0] + fy * bz[1] + fz * bz[2])
-        # desired frame from b_z and the yaw heading
-        cy, sy = math.cos(self.plan.yaw_rad), math.sin(self.plan.yaw_rad)
-        yd = (zd[1] * 0.0 - zd[2] * sy, zd[2] * cy - zd[0] * 0.0, zd[0] * sy - zd[1] * cy)
-        ny = math.sqrt(yd[0] ** 2 + yd[1] ** 2 + yd[2] ** 2)
-        yd = (yd[0] / ny, yd[1] / ny, yd[2] / ny)
-        xd = (yd[1] * zd[2] - yd[2] * zd[1], yd[2] * zd[0] - yd[0] * zd[2], yd[0] * zd[1] - yd[1] * zd[0])
-        rd = ((xd[0], yd[0], zd[0]), (xd[1], yd[1], zd[1]), (xd[2], yd[2], zd[2]))
-        # e_R = ½ vee(R_dᵀ R − Rᵀ R_d)
-        m_ = [[sum(rd[k][i] * r[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
-        er = (0.5 * (m_[2][1] - m_[1][2]), 0.5 * (m_[0][2] - m_[2][0]), 0.5 * (m_[1][0] - m_[0][1]))
-        wn, zeta = g.attitude_natural_rad_s, g.attitude_damping
-        mu = [self._j[k] * (-wn * wn * er[k] - 2.0 * zeta * wn * rates[k]) for k in range(3)]
-        wrench = (mu[0], mu[1], mu[2], thrust)
-        out = []
-        lo2, hi2 = self._wmin ** 2, self._wmax ** 2
-        span = self._wmax - self._wmin
-        for row in self._g1inv:
-            w2 = row[0] * wrench[0] + row[1] * wrench[1] + row[2] * wrench[2] + row[3] * wrench[3]
-            w2 = min(max(w2, lo2), hi2)
-            out.append((math.sqrt(w2) - self._wmin) / span)
-        return out[0], out[1], out[2], out[3]
+        return _hover_law(float(t), tuple(map(float, pos)), tuple(map(float, vel)), tuple(map(float, q)),
+                          tuple(map(float, rates)), self._memory, self._params)
+
+
+@numba.njit(cache=True)
+def _hover_law(t, pos, vel, q, rates, memory, p):  # pragma: no cover - compiled
+    """The control law of :class:`HoverController` (packed ``p`` as built in its constructor).
+
+    ``memory`` = [integral x, y, z (m/s²), previous t (s) or NaN], updated in place.
+    """
+    # quintic climb from start to hover
+    T = p[6]
+    s = min(max(t / T, 0.0), 1.0)
+    h = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+    dh = 30.0 * s * s * (1.0 - s) ** 2 / T
+    ddh = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s) / (T * T)
+    kp, kd, ki, ilim = p[8], p[9], p[10], p[11]
+    dt = 0.0 if math.isnan(memory[3]) else max(0.0, t - memory[3])
+    memory[3] = t
+    a_des = np.empty(3)
+    for k in range(3):
+        d = p[3 + k] - p[k]
+        e = p[k] + h * d - pos[k]
+        memory[k] = min(max(memory[k] + ki * e * dt, -ilim), ilim)
+        a_des[k] = ddh * d + kp * e + kd * (dh * d - vel[k]) + memory[k]
+    g = p[21]
+    # thrust direction: -T b_z = m (a_des - g e_z)  =>  b_z,des || (g e_z - a_des), tilt limited
+    fx, fy, fz = -a_des[0], -a_des[1], max(g - a_des[2], 0.2 * g)
+    horiz = math.hypot(fx, fy)
+    limit = math.tan(p[14]) * fz
+    if horiz > limit:
+        fx, fy = fx * limit / horiz, fy * limit / horiz
+    n = math.sqrt(fx * fx + fy * fy + fz * fz)
+    z0, z1, z2 = fx / n, fy / n, fz / n
+    w, x, y, z = q
+    r = np.empty((3, 3))
+    r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r[1, 0], r[1, 1], r[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    thrust = p[15] * (fx * r[0, 2] + fy * r[1, 2] + fz * r[2, 2])
+    # desired frame: b_y = b_z x r_psi / |.|, b_x = b_y x b_z
+    cy, sy = math.cos(p[7]), math.sin(p[7])
+    y0, y1, y2 = -z2 * sy, z2 * cy, z0 * sy - z1 * cy
+    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    y0, y1, y2 = y0 / ny, y1 / ny, y2 / ny
+    rd = np.empty((3, 3))
+    rd[0, 0], rd[1, 0], rd[2, 0] = y1 * z2 - y2 * z1, y2 * z0 - y0 * z2, y0 * z1 - y1 * z0
+    rd[0, 1], rd[1, 1], rd[2, 1] = y0, y1, y2
+    rd[0, 2], rd[1, 2], rd[2, 2] = z0, z1, z2
+    m = rd.T @ r
+    # e_R = 1/2 vee(R_d^T R - R^T R_d), mu = J (-wn^2 e_R - 2 zeta wn Omega)
+    wn, zeta = p[12], p[13]
+    wrench = np.empty(4)
+    er = (0.5 * (m[2, 1] - m[1, 2]), 0.5 * (m[0, 2] - m[2, 0]), 0.5 * (m[1, 0] - m[0, 1]))
+    for k in range(3):
+        wrench[k] = p[16 + k] * (-wn * wn * er[k] - 2.0 * zeta * wn * rates[k])
+    wrench[3] = thrust
+    wmin, wmax = p[19], p[20]
+    u = np.empty(4)
+    for i in range(4):
+        w2 = 0.0
+        for j in range(4):
+            w2 += p[22 + 4 * i + j] * wrench[j]
+        w2 = min(max(w2, wmin * wmin), wmax * wmax)
+        u[i] = (math.sqrt(w2) - wmin) / (wmax - wmin)
+    return u[0], u[1], u[2], u[3]
+
+
+@dataclass(frozen=True)
+class ResponderStats:
+    """What one responder run did."""
+
+    sent: int
+    """Commands sent."""
+    cpu_s: float
+    """Process CPU time (user + system) from the warm-up-th command to the end (s); NaN if too few."""
+    wall_s: float
+    """Wall time over the same span (s), the final idle wait included."""
 
 
 def _die_with_parent() -> None:
@@ -179,7 +219,7 @@ def _die_with_parent() -> None:
 
 
 def run(host: str, port: int, vehicle_id: int, controller: HoverController, *, silent_after_s: float | None = None,
-        idle_exit_s: float = 10.0, hello_period_s: float = 0.1, start_timeout_s: float = 120.0) -> int:
+        idle_exit_s: float = 10.0, hello_period_s: float = 0.1, start_timeout_s: float = 120.0) -> ResponderStats:
     """Serve one vehicle port until the simulator goes quiet for ``idle_exit_s``.
 
     Parameters
@@ -201,8 +241,7 @@ def run(host: str, port: int, vehicle_id: int, controller: HoverController, *, s
 
     Returns
     -------
-    int
-        Number of commands sent.
+    ResponderStats
     """
     dec = SensorFrameDecoder()
     act = ActuatorEncoder(vehicle_id)
@@ -211,6 +250,14 @@ def run(host: str, port: int, vehicle_id: int, controller: HoverController, *, s
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.connect((host, port))
     sent = 0
+    # CPU is measured from the _WARM_UP-th command on: start-up effects stay out
+    cpu0 = wall0 = 0.0
+
+    def stats() -> ResponderStats:
+        if sent <= _WARM_UP:
+            return ResponderStats(sent, math.nan, math.nan)
+        return ResponderStats(sent, time.process_time() - cpu0, time.monotonic() - wall0)
+
     try:
         # hello until the simulator answers (it may still be starting: its port may not exist yet)
         sock.settimeout(hello_period_s)
@@ -218,7 +265,7 @@ def run(host: str, port: int, vehicle_id: int, controller: HoverController, *, s
         data = b""
         while True:
             if time.monotonic() > deadline:
-                return sent
+                return stats()
             try:
                 sock.send(hello)
                 data = sock.recv(65535)
@@ -240,12 +287,14 @@ def run(host: str, port: int, vehicle_id: int, controller: HoverController, *, s
                     try:
                         sock.send(act.encode(time_us, u, armed=True))
                         sent += 1
+                        if sent == _WARM_UP:
+                            cpu0, wall0 = time.process_time(), time.monotonic()
                     except ConnectionRefusedError:
                         pass
             try:
                 data = sock.recv(65535)
             except (TimeoutError, socket.timeout):
-                return sent
+                return stats()
             except ConnectionRefusedError:
                 data = b""
     finally:
@@ -262,6 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--altitude", type=float, help="hover altitude above ground, m (default: takeoff.altitude_m)")
     ap.add_argument("--silent-after", type=float, help="stop answering after this sim time, s (fault injection)")
     ap.add_argument("--idle-exit", type=float, default=10.0, help="exit after this many wall seconds without sensors")
+    ap.add_argument("--stats", action="store_true", help="print commands sent and CPU time per command at exit")
     args = ap.parse_args(argv)
     _die_with_parent()
     try:
@@ -280,10 +330,13 @@ def main(argv: list[str] | None = None) -> int:
                      yaw_rad=member.initial_yaw_rad)
     ctl = HoverController(mission.vehicle, plan)
     try:
-        run(args.host or mission.team.host, args.port or member.hil_port, args.vehicle, ctl,
-            silent_after_s=args.silent_after, idle_exit_s=args.idle_exit)
+        st = run(args.host or mission.team.host, args.port or member.hil_port, args.vehicle, ctl,
+                 silent_after_s=args.silent_after, idle_exit_s=args.idle_exit)
     except KeyboardInterrupt:
         return 130
+    if args.stats:
+        per = 1e6 * st.cpu_s / (st.sent - _WARM_UP) if st.sent > _WARM_UP else math.nan
+        print(f"hover_responder {args.vehicle}: {st.sent} commands, {per:.1f} µs CPU per command", file=sys.stderr)
     return 0
 
 

@@ -121,6 +121,8 @@ class RunResult:
     """Simulated time (s)."""
     wall_seconds: float
     """Wall time from the first period to the end (s), start-up excluded."""
+    cpu_seconds: float
+    """CPU time (user + system) of the simulator process over the same span (s)."""
     start_wall_seconds: float
     """Wall time spent waiting for the agents' hellos (s)."""
     events: tuple[LinkEvent, ...]
@@ -332,6 +334,7 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
     last_heard = {v: time.monotonic() for v in ids}
     rt_lost: set[int] = set()
     t0 = time.monotonic()
+    cpu0 = time.process_time()
 
     def note(kind: str, vid: int, t_s: float) -> None:
         ev = LinkEvent(kind, vid, t_s, time.monotonic() - t0)
@@ -412,5 +415,5 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
             log.record()
     wall = time.monotonic() - t0
     return RunResult(mode=settings.mode, steps=n_steps, control_period_s=period_s, sim_seconds=n_steps * period_s,
-                     wall_seconds=wall, start_wall_seconds=start_wall, events=tuple(events), stale_commands=stale,
-                     overruns=overruns)
+                     wall_seconds=wall, cpu_seconds=time.process_time() - cpu0, start_wall_seconds=start_wall,
+                     events=tuple(events), stale_commands=stale, overruns=overruns)
