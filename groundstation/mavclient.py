@@ -32,7 +32,7 @@ import socket
 import struct
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import BinaryIO
 
@@ -69,8 +69,12 @@ class Telemetry:
     """Velocity, NED (m/s)."""
     quaternion: np.ndarray
     """Attitude [w, x, y, z], body (FRD) to NED."""
-    link_rejected: int
-    """SYS_STATUS errors_count1: frames the agent rejected for signing reasons."""
+    rejected_bad_signature: int
+    """SYS_STATUS errors_count2: frames the agent dropped for a wrong signature (wrong key, forged)."""
+    rejected_replayed: int
+    """SYS_STATUS errors_count3: frames the agent dropped as replayed (old timestamp)."""
+    rejected_unsigned: int
+    """SYS_STATUS errors_count4: unsigned frames the agent dropped."""
 
 
 @dataclass(frozen=True)
@@ -166,7 +170,7 @@ class VehicleLink:
         self.time_offset_s: float | None = None
         """Vehicle time minus local monotonic time (s), from :meth:`sync_time`."""
         self._telemetry = Telemetry(-math.inf, -1, False, 0, 0.0, np.zeros(3), np.zeros(3),
-                                    np.array([1.0, 0.0, 0.0, 0.0]), 0)
+                                    np.array([1.0, 0.0, 0.0, 0.0]), 0, 0, 0)
 
     # -- lifecycle -------------------------------------------------------------------
     def close(self) -> None:
@@ -228,9 +232,10 @@ class VehicleLink:
         if self._wait(lambda: self._telemetry.heartbeat_at_s > seen and self._telemetry.heartbeat_at_s >= start,
                       timeout_s):
             return self._telemetry
-        hint = " (check the signing key)" if self.frames_rejected else ""
+        hint = (f"{self.frames_rejected} frames failed the signature check: wrong signing key?" if self.frames_rejected
+                else "is the agent running, and does it hold this signing key?")
         raise LinkTimeout(self.vehicle_id, f"no heartbeat from udp {self.remote[0]}:{self.remote[1]} "
-                                           f"within {timeout_s:g} s{hint}")
+                                           f"within {timeout_s:g} s ({hint})")
 
     def _drain(self) -> None:
         while True:
@@ -260,21 +265,19 @@ class VehicleLink:
         t = self._telemetry
         m = msg
         if kind == "HEARTBEAT" and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:  # type: ignore[attr-defined]
-            self._telemetry = Telemetry(self._clock(), int(m.custom_mode),  # type: ignore[attr-defined]
-                                        bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),  # type: ignore[attr-defined]
-                                        int(m.system_status), t.time_boot_s, t.position_m, t.velocity_m_s,  # type: ignore[attr-defined]
-                                        t.quaternion, t.link_rejected)
+            self._telemetry = replace(t, heartbeat_at_s=self._clock(), phase=int(m.custom_mode),  # type: ignore[attr-defined]
+                                      armed=bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),  # type: ignore[attr-defined]
+                                      system_status=int(m.system_status))  # type: ignore[attr-defined]
         elif kind == "LOCAL_POSITION_NED":
-            self._telemetry = Telemetry(t.heartbeat_at_s, t.phase, t.armed, t.system_status,
-                                        m.time_boot_ms / 1000.0, np.array([m.x, m.y, m.z]),  # type: ignore[attr-defined]
-                                        np.array([m.vx, m.vy, m.vz]), t.quaternion, t.link_rejected)  # type: ignore[attr-defined]
+            self._telemetry = replace(t, time_boot_s=m.time_boot_ms / 1000.0,  # type: ignore[attr-defined]
+                                      position_m=np.array([m.x, m.y, m.z]),  # type: ignore[attr-defined]
+                                      velocity_m_s=np.array([m.vx, m.vy, m.vz]))  # type: ignore[attr-defined]
         elif kind == "ATTITUDE_QUATERNION":
-            self._telemetry = Telemetry(t.heartbeat_at_s, t.phase, t.armed, t.system_status, t.time_boot_s,
-                                        t.position_m, t.velocity_m_s,
-                                        np.array([m.q1, m.q2, m.q3, m.q4]), t.link_rejected)  # type: ignore[attr-defined]
+            self._telemetry = replace(t, quaternion=np.array([m.q1, m.q2, m.q3, m.q4]))  # type: ignore[attr-defined]
         elif kind == "SYS_STATUS":
-            self._telemetry = Telemetry(t.heartbeat_at_s, t.phase, t.armed, t.system_status, t.time_boot_s,
-                                        t.position_m, t.velocity_m_s, t.quaternion, int(m.errors_count1))  # type: ignore[attr-defined]
+            self._telemetry = replace(t, rejected_bad_signature=int(m.errors_count2),  # type: ignore[attr-defined]
+                                      rejected_replayed=int(m.errors_count3),  # type: ignore[attr-defined]
+                                      rejected_unsigned=int(m.errors_count4))  # type: ignore[attr-defined]
         elif kind == "STATUSTEXT":
             self._statustext(int(m.severity), m._text_raw if hasattr(m, "_text_raw") else m.text.encode(),  # type: ignore[attr-defined]
                              int(m.id), int(m.chunk_seq))  # type: ignore[attr-defined]
