@@ -24,7 +24,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,7 @@ import numpy as np
 from ffcommon.errors import FormflightError, MissionError
 from ffcommon.mission import Mission, Team, load_mission
 from simlink.errors import SimError
+from simlink.groundtruth import GroundTruthLog
 from simlink.hil import EndpointError, HilEndpoint, parse_endpoint
 from simlink.lockstep import LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError, run
 from simlink.world import World
@@ -252,8 +253,6 @@ def execute(args: argparse.Namespace) -> int:
             for v in ids:
                 children.start(args.mission, v, host, ports[v])
         if args.log is not None:
-            from simlink.groundtruth import GroundTruthLog
-
             log = GroundTruthLog(args.log, world)
 
         def on_event(ev: LinkEvent) -> None:

@@ -294,7 +294,7 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
     settings
         Mode, duration, timeouts and rates.
     log
-        Ground-truth log: ``record()`` after every step, ``event()`` for lost/rejoined.
+        Ground-truth log: ``record()`` at the start and after every step, ``event()`` for lost/rejoined.
     abort
         Polled about every 64 steps and while waiting; a non-empty string stops the run.
     on_event
@@ -340,7 +340,7 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
         ev = LinkEvent(kind, vid, t_s, time.monotonic() - t0)
         events.append(ev)
         if log is not None:
-            log.event({"kind": kind, "vehicle_id": vid, "time_s": t_s, "wall_s": ev.wall_s})
+            log.event({"type": kind, "vehicle_id": vid, "time_s": t_s, "wall_s": ev.wall_s})
         if on_event is not None:
             on_event(ev)
 
@@ -350,6 +350,8 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
             if reason:
                 raise RunAborted(reason)
 
+    if log is not None:
+        log.record()
     send = endpoint.send
     receive = endpoint.receive
     sensors = world.sensors
