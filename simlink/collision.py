@@ -161,6 +161,7 @@ def sweep_contacts(positions: np.ndarray, t0: float, h: float, half_extent: np.n
     n_obs = start.shape[0] - 1
     hx, hy, hz = half_extent[0], half_extent[1], half_extent[2]
     hits = 0
+    gaps = np.empty(s1)
     for i in range(n):
         for o in range(n_obs):
             a0, a1 = start[o], start[o + 1]
@@ -169,6 +170,7 @@ def sweep_contacts(positions: np.ndarray, t0: float, h: float, half_extent: np.n
             for k in range(s1):
                 g = _obstacle_gap(positions[i, k, 0], positions[i, k, 1], positions[i, k, 2], hx, hy, hz,
                                   axes, amax, amin, a0, a1)
+                gaps[k] = g
                 if g < minima[0]:
                     minima[0] = g
             for k in range(s1 - 1):
@@ -176,6 +178,9 @@ def sweep_contacts(positions: np.ndarray, t0: float, h: float, half_extent: np.n
                 dx = positions[i, k + 1, 0] - c0x
                 dy = positions[i, k + 1, 1] - c0y
                 dz = positions[i, k + 1, 2] - c0z
+                # Every axis gap changes by at most the segment length along the segment.
+                if gaps[k] > np.sqrt(dx * dx + dy * dy + dz * dz):
+                    continue
                 t_in, t_out = 0.0, 1.0
                 for a in range(a0, a1):
                     nx, ny, nz = axes[a, 0], axes[a, 1], axes[a, 2]

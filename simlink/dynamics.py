@@ -255,6 +255,26 @@ def _finish_step(y: np.ndarray, omega_max: float) -> None:  # pragma: no cover -
 
 
 @numba.njit(cache=True)
+def rotor_speed_commands(u: np.ndarray, armed: np.ndarray, omega_min: float, span: float,
+                         out: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """ω_c = ω_min + clip(u, 0, 1) span when armed, 0 when not (``ffcommon.actuators`` for all vehicles).
+
+    Returns ``False`` (and leaves ``out`` partly written) when a command is not finite.
+    """
+    for i in range(u.shape[0]):
+        for k in range(4):
+            x = u[i, k]
+            if not np.isfinite(x):
+                return False
+            if armed[i]:
+                x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+                out[i, k] = omega_min + x * span
+            else:
+                out[i, k] = 0.0
+    return True
+
+
+@numba.njit(cache=True)
 def derivatives(states: np.ndarray, omega_c: np.ndarray, landed: np.ndarray, params: np.ndarray,
                 g1: np.ndarray, g2: np.ndarray, sinusoids: np.ndarray, extra: np.ndarray, t: float,
                 out: np.ndarray) -> None:  # pragma: no cover - compiled

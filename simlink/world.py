@@ -32,6 +32,9 @@ from simlink import dynamics as dyn
 from simlink import sensors as sen
 from simlink.errors import InvalidInputError, UnknownVehicleError
 
+_NOISE_BLOCK: int = 250
+"""Control instants of sensor noise drawn per generator call."""
+
 SensorSample = Measurement
 """What :meth:`World.sensors` returns (re-export of :class:`ffcommon.measurement.Measurement`)."""
 
@@ -154,7 +157,11 @@ class World:
         self.seed: int = base_seed
         self._rngs = [sen.vehicle_rng(base_seed, v) for v in ids]
         self._biases = np.vstack([sen.draw_biases(r, self._sensor_model) for r in self._rngs])
-        self._noise = np.zeros((n, sen.NOISE_SIZE))
+        # Noise is drawn in blocks of _NOISE_BLOCK instants per vehicle (one generator call per
+        # vehicle per block instead of per step); row k of a block is instant k of that block.
+        self._noise_block = np.zeros((n, _NOISE_BLOCK, sen.NOISE_SIZE))
+        self._noise_row = _NOISE_BLOCK
+        self._noise = self._noise_block[:, 0, :]
         self._draw_noise()
         self._delay = sen.PoseDelayLine(n, self._sensor_model.latency_periods)
         self._meas = np.zeros((n, sen.OUTPUT_SIZE))
@@ -271,21 +278,21 @@ class World:
             i = index.get(vid)
             if i is None:
                 raise UnknownVehicleError(vid, self.vehicle_ids)
-            if np.shape(u) != (4,):
-                raise InvalidInputError(f"commands[{vid}]", f"expected 4 numbers, got {u!r}")
             try:
+                if len(u) != 4:
+                    raise ValueError
                 self._u[i] = u
             except (ValueError, TypeError):
                 raise InvalidInputError(f"commands[{vid}]", f"expected 4 numbers, got {u!r}") from None
-        if commands and not np.isfinite(self._u).all():
-            bad = [self.vehicle_ids[i] for i in np.flatnonzero(~np.isfinite(self._u).all(axis=1))]
-            raise InvalidInputError(f"commands[{bad[0]}]", "not finite")
         for vid, a in armed.items():
             i = index.get(vid)
             if i is None:
                 raise UnknownVehicleError(vid, self.vehicle_ids)
             self._armed[i] = bool(a)
-        self._update_omega_c()
+        if not self._update_omega_c():
+            bad = [self.vehicle_ids[i] for i in np.flatnonzero(~np.isfinite(self._u).all(axis=1))]
+            self._u[~np.isfinite(self._u)] = 0.0
+            raise InvalidInputError(f"commands[{bad[0]}]", "not finite")
         m = self._model
         t0 = self._k * self.control_period_s
         dyn.integrate(self._y, self._omega_c, self._landed, m.params, m.g1, m.g2, m.sinusoids, self._extra,
@@ -301,15 +308,16 @@ class World:
         self._draw_noise()
         self._compose()
 
-    def _update_omega_c(self) -> None:
-        np.clip(self._u, 0.0, 1.0, out=self._omega_c)
-        self._omega_c *= self._w_span
-        self._omega_c += self._w_min
-        self._omega_c[~self._armed] = 0.0
+    def _update_omega_c(self) -> bool:
+        return dyn.rotor_speed_commands(self._u, self._armed, self._w_min, self._w_span, self._omega_c)
 
     def _draw_noise(self) -> None:
-        for i, rng in enumerate(self._rngs):
-            rng.standard_normal(out=self._noise[i])
+        if self._noise_row == _NOISE_BLOCK:
+            for i, rng in enumerate(self._rngs):
+                rng.standard_normal(out=self._noise_block[i])
+            self._noise_row = 0
+        self._noise = self._noise_block[:, self._noise_row, :]
+        self._noise_row += 1
 
     def _refresh_derivatives(self) -> None:
         m = self._model
@@ -365,19 +373,19 @@ class World:
 
     def sensors(self, vehicle_id: int) -> SensorSample:
         """What vehicle ``vehicle_id``'s sensors read at the current time (noise drawn once per instant)."""
-        r = self._meas[self.index_of(vehicle_id)]
-        return Measurement(time_s=self.time_s, accel_frd=r[0:3].copy(), gyro_frd=r[3:6].copy(),
-                           position_ned=r[6:9].copy(), velocity_ned=r[9:12].copy(), quaternion=r[12:16].copy(),
-                           rotor_speeds_rad_s=r[16:20].copy())
+        r = self._meas[self.index_of(vehicle_id)].copy()  # one copy; the fields are views of it
+        return Measurement(time_s=self.time_s, accel_frd=r[0:3], gyro_frd=r[3:6],
+                           position_ned=r[6:9], velocity_ned=r[9:12], quaternion=r[12:16],
+                           rotor_speeds_rad_s=r[16:20])
 
     def state(self, vehicle_id: int) -> VehicleState:
         """Ground truth of vehicle ``vehicle_id`` now."""
         i = self.index_of(vehicle_id)
-        y, a = self._y[i], self._acc[i]
-        return VehicleState(vehicle_id=self.vehicle_ids[i], time_s=self.time_s, position_ned=y[0:3].copy(),
-                            velocity_ned=y[3:6].copy(), quaternion=y[6:10].copy(), body_rates_frd=y[10:13].copy(),
-                            rotor_speeds_rad_s=y[13:17].copy(), acceleration_ned=a[0:3].copy(),
-                            angular_acceleration_frd=a[3:6].copy(), landed=bool(self._landed[i]),
+        y, a = self._y[i].copy(), self._acc[i].copy()  # the fields are views of these copies
+        return VehicleState(vehicle_id=self.vehicle_ids[i], time_s=self.time_s, position_ned=y[0:3],
+                            velocity_ned=y[3:6], quaternion=y[6:10], body_rates_frd=y[10:13],
+                            rotor_speeds_rad_s=y[13:17], acceleration_ned=a[0:3],
+                            angular_acceleration_frd=a[3:6], landed=bool(self._landed[i]),
                             armed=bool(self._armed[i]))
 
     def state_array(self) -> np.ndarray:
