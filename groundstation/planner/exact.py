@@ -9,6 +9,7 @@ are dropped (they cannot bind).
 from __future__ import annotations
 
 import time
+import warnings
 
 import cvxpy as cp
 import numpy as np
@@ -19,6 +20,9 @@ from groundstation.planner.errors import SolverFailedError, SolverTimeoutError, 
 from groundstation.planner.fast import SolveResult
 from groundstation.planner.model import PlanningProblem, collision_groups, cost_factor, group_rows
 
+EXACT_EPS_M = 1e-5
+"""Tightening (m) of the collision rows in exact mode: MIQP solvers accept violations of about
+feastol × |rhs| (1e-7 × tens of metres), which must not eat into the margin."""
 MIQP_SOLVERS = ("SCIP", "GUROBI", "CPLEX", "COPT", "MOSEK", "XPRESS")
 """Solvers cvxpy can hand a mixed-integer QP/SOCP to."""
 
@@ -26,7 +30,7 @@ MIQP_SOLVERS = ("SCIP", "GUROBI", "CPLEX", "COPT", "MOSEK", "XPRESS")
 def _solver_options(solver: str, time_limit_s: float, rel_gap: float) -> dict:
     if solver == "SCIP":
         return {"scip_params": {"limits/time": float(time_limit_s), "limits/gap": rel_gap,
-                                "numerics/feastol": 1e-9, "parallel/maxnthreads": 1}}
+                                "numerics/feastol": 1e-7, "parallel/maxnthreads": 1}}
     if solver == "GUROBI":
         return {"TimeLimit": float(time_limit_s), "MIPGap": rel_gap}
     if solver == "CPLEX":
@@ -72,7 +76,7 @@ def solve_exact(problem: PlanningProblem, solver: str = "SCIP", time_limit_s: fl
         raise SolverUnavailableError(solver, tuple(s for s in installed if s in MIQP_SOLVERS))
     base = qp.qp_base(problem)
     groups = collision_groups(problem)
-    rows = group_rows(problem, groups)
+    rows = group_rows(problem, groups, EXACT_EPS_M)
     n_opt = int(sum(len(g.offsets) for g in groups))
     a = rows.a.tocsr()
     pos = a.maximum(0).multiply(base.hi[None, :]) + a.minimum(0).multiply(base.lo[None, :])
@@ -118,7 +122,9 @@ def solve_exact(problem: PlanningProblem, solver: str = "SCIP", time_limit_s: fl
     prob = cp.Problem(cp.Minimize(cp.sum_squares(lfac @ x)), cons)
     t0 = time.perf_counter()
     try:
-        prob.solve(solver=solver, **_solver_options(solver, time_limit_s, rel_gap))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate" at the time limit: we report the gap
+            prob.solve(solver=solver, **_solver_options(solver, time_limit_s, rel_gap))
     except cp.error.SolverError as exc:
         elapsed = time.perf_counter() - t0
         if elapsed >= 0.95 * time_limit_s:

@@ -37,6 +37,8 @@ from groundstation.planner.model import Group, GroupRows, PlanningProblem, colli
 
 SLACK_TOL_M = 1e-7
 """A disjunction whose phase-1 slack is below this counts as satisfied (the hard QP then re-solves without slack)."""
+ACTIVE_MARGIN_M = 1.0
+"""A disjunction enters a QP when its chosen half-space is within this distance (m) of the last solution."""
 SAMPLES_PER_PIECE = 9
 """Guide samples per piece when reading faces off a guide."""
 
@@ -87,6 +89,7 @@ class _Context:
         self.starts = self.rows.option_start
         self.breaks = np.concatenate([[0.0], np.cumsum(problem.durations_s)])
         self.qp_count = 0
+        self.hint = np.zeros(problem.n_vars)
 
     def piece_times(self, g: Group) -> np.ndarray:
         t0 = self.breaks[g.segment]
@@ -105,17 +108,37 @@ class _Context:
         return best, val
 
     def solve_assignment(self, choice: np.ndarray, slack_weight: float | None, deadline: float) -> qp.QpResult:
+        """QP with the chosen option of every group, its rows generated lazily.
+
+        Only groups whose chosen half-space comes within :data:`ACTIVE_MARGIN_M`
+        of the last solution enter the QP; any other group the new solution
+        violates is added and the QP re-solved, so the result satisfies all.
+        """
         chosen = np.zeros(self.n_options, dtype=bool)
         chosen[self.starts + choice] = True
-        mask = chosen[self.rows.option_id]
-        a = self.rows.a[mask]
-        b = self.rows.b[mask]
-        budget = max(deadline - time.perf_counter(), 0.05)
-        self.qp_count += 1
-        if slack_weight is None:
-            return qp.solve(self.base, a, b, time_limit_s=budget)
-        return qp.solve(self.base, a, b, slack_of_row=self.rows.group[mask], n_slack=len(self.groups),
-                        slack_weight=slack_weight, time_limit_s=budget)
+        row_chosen = chosen[self.rows.option_id]
+        hint_slack = self.rows.b - self.rows.a @ self.hint
+        active = np.zeros(len(self.groups), dtype=bool)
+        np.logical_or.at(active, self.rows.group[row_chosen], hint_slack[row_chosen] < ACTIVE_MARGIN_M)
+        while True:
+            mask = row_chosen & active[self.rows.group]
+            a = self.rows.a[mask]
+            b = self.rows.b[mask]
+            budget = max(deadline - time.perf_counter(), 0.05)
+            self.qp_count += 1
+            if slack_weight is None:
+                res = qp.solve(self.base, a, b, time_limit_s=budget)
+            else:
+                res = qp.solve(self.base, a, b, slack_of_row=self.rows.group[mask], n_slack=len(self.groups),
+                               slack_weight=slack_weight, time_limit_s=budget)
+            if res.x is None:
+                return res
+            viol = row_chosen & ~active[self.rows.group] & (self.rows.b - self.rows.a @ res.x < 0.0)
+            if not np.any(viol):
+                if slack_weight is None:
+                    self.hint = res.x
+                return res
+            active[self.rows.group[viol]] = True
 
 
 def _sample_choice(ctx: _Context, tracks: dict[int, np.ndarray], times: np.ndarray,
@@ -208,7 +231,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     time_limit_s
         Hard wall-time limit (s).
     search_budget_s
-        Wall time (s) the local search may spend per deconfliction rule.
+        Wall time (s) the local search may spend on the best rule's plan.
 
     Raises
     ------
@@ -225,6 +248,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     ctx.qp_count += 1
     if ref.x is None:
         raise SolverFailedError("Clarabel", f"unconstrained minimum-snap QP: {ref.status}")
+    ctx.hint = ref.x
     lower = ref.cost
     n_bin = ctx.n_options
     if not ctx.groups:
@@ -253,6 +277,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     scale = ctx.base.cost_scale
     best: qp.QpResult | None = None
     best_rule = ""
+    best_choice = base_choice
     log: list[str] = []
     for rule in rules:
         if time.perf_counter() > deadline:
@@ -294,10 +319,13 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
             if trial.x is None or trial.cost >= hard.cost * (1.0 - 1e-9):
                 break
             choice, hard = new_choice, trial
-        choice, hard = _local_search(ctx, choice, hard, min(deadline, time.perf_counter() + search_budget_s))
         log.append(f"{rule}: {hard.cost:.6g}")
         if best is None or hard.cost < best.cost:
-            best, best_rule = hard, rule
+            best, best_rule, best_choice = hard, rule, choice
+    if best is not None:
+        before = best.cost
+        best_choice, best = _local_search(ctx, best_choice, best, min(deadline, time.perf_counter() + search_budget_s))
+        log.append(f"local search {before:.6g} -> {best.cost:.6g}")
     if best is None:
         if time.perf_counter() > deadline:
             raise SolverTimeoutError("fast mode", time_limit_s, float("inf"), "; ".join(log))

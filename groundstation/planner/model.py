@@ -39,6 +39,9 @@ POSITION_CONTINUITY = 4
 """Continuity of position up to snap (paper §IV)."""
 YAW_CONTINUITY = 2
 """Continuity of yaw up to ψ̈."""
+REST_DERIVATIVES = 3
+"""At rest means velocity, acceleration and jerk zero (so the body-rate feed-forward starts from zero). Snap
+is left free: with one 10th-order segment, pinning snap too would leave one degree of freedom per axis."""
 
 
 @dataclass(frozen=True)
@@ -54,7 +57,7 @@ class VehicleTask:
     yaw_rad: np.ndarray
     """Yaw at every segment break (rad), shape (n_segments + 1,); NaN entries are free."""
     rest_start: bool = True
-    """Velocity, acceleration, jerk, snap (and ψ̇, ψ̈) zero at the start."""
+    """Velocity, acceleration and jerk (and ψ̇, ψ̈) zero at the start."""
     rest_end: bool = True
     """Same at the end."""
 
@@ -168,7 +171,7 @@ class PlanningProblem:
 # Equalities, cost, bounds
 # --------------------------------------------------------------------------
 def _boundary_rows(n: int, durations: np.ndarray, fixed: np.ndarray, rest_start: bool, rest_end: bool,
-                   continuity: int) -> tuple[list[tuple[int, np.ndarray]], list[tuple[int, np.ndarray]], list[float]]:
+                   continuity: int, rest: int) -> tuple[list[tuple[int, np.ndarray]], list[tuple[int, np.ndarray]], list[float]]:
     """Equality rows of one scalar piecewise polynomial.
 
     Returns rows as (segment, coefficient row) pairs for the "left" and
@@ -194,7 +197,7 @@ def _boundary_rows(n: int, durations: np.ndarray, fixed: np.ndarray, rest_start:
                     rows_a.append((brk, r0)); rows_b.append((-1, zero)); rhs.append(float(value))
                 continue
             if at_start or at_end:
-                if d == 0 or not (rest_start if at_start else rest_end):
+                if d == 0 or d > rest or not (rest_start if at_start else rest_end):
                     continue
                 seg = 0 if at_start else m - 1
                 r0, r1 = bernstein.endpoint_rows(n, d)
@@ -221,7 +224,7 @@ def equality_constraints(problem: PlanningProblem) -> tuple[sp.csr_matrix, np.nd
     for v, task in enumerate(problem.tasks):
         for a in range(AXES):
             ra, rb, b = _boundary_rows(n, problem.durations_s, task.positions_m[:, a], task.rest_start,
-                                       task.rest_end, POSITION_CONTINUITY)
+                                       task.rest_end, POSITION_CONTINUITY, REST_DERIVATIVES)
             for (sa, rowa), (sb, rowb), bb in zip(ra, rb, b):
                 for seg, row in ((sa, rowa), (sb, rowb)):
                     if seg < 0:
@@ -336,8 +339,8 @@ class GroupRows:
     """Global option id of each row."""
 
 
-def group_rows(problem: PlanningProblem, groups: list[Group]) -> GroupRows:
-    """Build the rows of every option of every group."""
+def group_rows(problem: PlanningProblem, groups: list[Group], eps_m: float = FEASIBILITY_EPS_M) -> GroupRows:
+    """Build the rows of every option of every group, each tightened by ``eps_m``."""
     n1 = problem.n_coeffs
     rows: list[np.ndarray] = []
     cols: list[np.ndarray] = []
@@ -363,7 +366,7 @@ def group_rows(problem: PlanningProblem, groups: list[Group]) -> GroupRows:
                     rows.append(r + rr)
                     cols.append(base + cc)
                     vals.append(block[rr, cc])
-            b.append(np.full(n1, -(off + FEASIBILITY_EPS_M)))
+            b.append(np.full(n1, -(off + eps_m)))
             gidx.append(np.full(n1, g))
             oidx.append(np.full(n1, o))
             r += n1
@@ -392,7 +395,8 @@ def solve_yaw(problem: PlanningProblem, task: VehicleTask) -> tuple[np.ndarray, 
     """Minimum-ψ̈ yaw through the task's yaw breaks; returns coefficients (n_segments, n + 1) and w_ψ ∫ψ̈² dt."""
     n = problem.order
     m = problem.n_segments
-    ra, rb, rhs = _boundary_rows(n, problem.durations_s, task.yaw_rad, task.rest_start, task.rest_end, YAW_CONTINUITY)
+    ra, rb, rhs = _boundary_rows(n, problem.durations_s, task.yaw_rad, task.rest_start, task.rest_end, YAW_CONTINUITY,
+                                 YAW_CONTINUITY)
     nv = m * (n + 1)
     a = np.zeros((len(rhs), nv))
     for i, ((sa, rowa), (sb, rowb)) in enumerate(zip(ra, rb)):
