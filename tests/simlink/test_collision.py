@@ -147,3 +147,61 @@ def test_five_vehicles_standing_on_the_ground_make_no_events() -> None:
     obs, sep = world.min_clearances()
     assert sep == pytest.approx(3.0)
     assert obs > 10.0
+
+
+def _dense_first_overlap(p0: np.ndarray, p1: np.ndarray, he: np.ndarray, obstacle, samples: int = 4001) -> float | None:
+    """First of ``samples`` evenly spaced points of the segment where the box overlaps (vectorised gap)."""
+    ts = np.linspace(0.0, 1.0, samples)
+    pts = p0 + ts[:, None] * (p1 - p0)
+    axes = np.vstack((obstacle.normals, np.eye(3)))
+    proj = obstacle.vertices @ axes.T
+    c = pts @ axes.T
+    r = np.abs(axes) @ he
+    gaps = np.max(np.maximum(c - r - proj.max(axis=0), proj.min(axis=0) - c - r), axis=1)
+    assert gaps[0] == pytest.approx(col.box_gap_reference(p0, he, obstacle))
+    inside = np.flatnonzero(gaps < 0.0)
+    return float(ts[inside[0]]) if inside.size else None
+
+
+def test_swept_test_agrees_with_dense_sampling_of_random_segments() -> None:
+    """Cyrus–Beck on the segment finds an overlap exactly when dense sampling does, at the same time."""
+    pillar = case_study().obstacles[2]
+    he = np.array([0.4, 0.3, 0.2])
+    o = col.pack_obstacles((pillar,))
+    rng = np.random.default_rng(17)
+    h = 1e-3
+    found = 0
+    for _ in range(150):
+        p0 = np.array([rng.uniform(18, 28), rng.uniform(6, 16), rng.uniform(-11, 1)])
+        p1 = p0 + rng.normal(size=3) * 3.0
+        traj = np.stack((p0, p1))[None].copy()
+        entry, depth = np.full((1, 1), np.nan), np.zeros((1, 1))
+        pe, pd = np.full((1, 1), np.nan), np.zeros((1, 1))
+        col.sweep_contacts(traj, 0.0, h, he, o.axes, o.axis_max, o.axis_min, o.start, np.ones(3),
+                           entry, depth, pe, pd, np.array([np.inf, np.inf]))
+        dense = _dense_first_overlap(p0, p1, he, pillar)
+        if dense is None:
+            # Grazing segments may overlap for less than one dense sample; then the overlap is tiny.
+            assert np.isnan(entry[0, 0]) or depth[0, 0] < 3.0 * np.linalg.norm(p1 - p0) / 4000
+        else:
+            found += 1
+            assert entry[0, 0] / h == pytest.approx(dense, abs=1.0 / 4000)
+            assert depth[0, 0] > 0.0
+    assert found > 20  # the draw does exercise contacts
+
+
+def test_vehicle_pairs_crossing_between_samples_are_caught() -> None:
+    """Two vehicles swapping places within one physics step still touch (relative segment through the box)."""
+    traj = np.array([[[0.0, -5.0, -4.0], [0.0, 5.0, -4.0]], [[0.3, 5.0, -4.0], [0.3, -5.0, -4.0]]])
+    o = col.pack_obstacles(())
+    entry, depth = np.full((2, 0), np.nan), np.zeros((2, 0))
+    pe, pd = np.full((2, 2), np.nan), np.zeros((2, 2))
+    minima = np.array([np.inf, np.inf])
+    hits = col.sweep_contacts(traj, 2.0, 1e-3, np.full(3, 0.1), o.axes, o.axis_max, o.axis_min, o.start,
+                              np.array([1.0, 1.0, 1.0]), entry, depth, pe, pd, minima)
+    assert hits == 1
+    # Δy = −10 + 20 t reaches −1 at t = 0.45 of the step; deepest at the crossing: min(1 − 0.3, 1, 1).
+    assert pe[0, 1] == pytest.approx(2.0 + 0.45e-3)
+    assert pd[0, 1] == pytest.approx(0.7)
+    assert minima[1] == pytest.approx(0.3)
+    assert minima[0] == np.inf  # no obstacles
