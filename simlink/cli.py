@@ -11,7 +11,9 @@ agent has said hello (lockstep), runs the world for the duration and prints
 a one-line summary. ``--demo-hover`` starts one hover-responder process per
 vehicle itself (test tooling that climbs to the take-off altitude and holds
 it). Exit codes: 0 done, 2 bad mission or arguments, 3 start-up failed
-(port in use, agents silent), 4 a child process died, 130 interrupted.
+(port in use, agents silent), 4 a child process died, 130 interrupted
+(Ctrl-C), 143 terminated (SIGTERM); on every exit the ground-truth log is
+closed and the children are stopped.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import math
 import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,12 +50,22 @@ EXIT_CHILD_DIED = 4
 """A hover-responder child exited during the run."""
 EXIT_INTERRUPTED = 130
 """Ctrl-C."""
+EXIT_TERMINATED = 143
+"""SIGTERM (the log is still closed and the children stopped)."""
 
 _PR_SET_PDEATHSIG = 1
 
 
 class UsageError(SimError, ValueError):
     """A command-line value is wrong (names the option)."""
+
+
+class _Terminated(BaseException):
+    """SIGTERM arrived (raised from the signal handler so that ``finally`` blocks run)."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise _Terminated()
 
 
 def _die_with_parent() -> None:  # between fork and exec in the child
@@ -279,6 +292,8 @@ def execute(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point ``simlink``; returns (and exits with) the exit code."""
     args = _parser().parse_args(argv)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main_thread else None
     try:
         return execute(args)
     except MissionError as exc:
@@ -296,9 +311,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("simlink: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except _Terminated:
+        print("simlink: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except FormflightError as exc:
         print(f"simlink: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

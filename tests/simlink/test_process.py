@@ -5,6 +5,8 @@ Ports 20200-20499 (this file's range inside the simulator tests' 20000-20999).
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
 import time
 from pathlib import Path
@@ -202,3 +204,69 @@ def test_garbage_datagrams_neither_crash_nor_stall_the_simulator(tmp_path: Path)
     # every datagram that reached the simulator while it listened was dropped and counted
     assert 0 < s["garbage_datagrams"] <= sent
     assert s["bad_crc_frames"] > 0
+
+
+def _children_of(pid: int) -> list[int]:
+    """Live child pids of ``pid`` (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rfind(")") + 2:].split()
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(d.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rfind(")") + 2:].split()[0] != "Z"
+
+
+def _wait_for_children(pid: int, n: int, timeout_s: float) -> list[int]:
+    deadline = time.monotonic() + timeout_s
+    kids: list[int] = []
+    while time.monotonic() < deadline:
+        kids = _children_of(pid)
+        if len(kids) >= n:
+            return kids
+        time.sleep(0.1)
+    raise AssertionError(f"expected {n} children of {pid}, found {kids}")
+
+
+def test_a_dying_child_stops_the_demo_and_leaves_no_orphans(tmp_path: Path) -> None:
+    mission = mission_with_port(tmp_path, 20270)
+    with Processes() as procs:
+        sim = procs.start(simlink_argv("--mission", str(mission), "--demo-hover", "--realtime", "--duration", "60",
+                                       "--log", str(tmp_path / "log")))
+        kids = _wait_for_children(sim.pid, 5, 60)
+        time.sleep(1.0)
+        os.kill(kids[2], signal.SIGKILL)
+        rc, _, err = finish(sim, 30)
+    assert rc == 4, err
+    assert "exited with code -9" in err and "Traceback" not in err
+    assert not any(_alive(k) for k in kids)
+    assert (tmp_path / "log" / "summary.json").exists()
+
+
+def test_sigterm_stops_the_demo_closes_the_log_and_leaves_no_orphans(tmp_path: Path) -> None:
+    mission = mission_with_port(tmp_path, 20280)
+    with Processes() as procs:
+        sim = procs.start(simlink_argv("--mission", str(mission), "--demo-hover", "--realtime", "--duration", "60",
+                                       "--log", str(tmp_path / "log")))
+        kids = _wait_for_children(sim.pid, 5, 60)
+        time.sleep(5.0)  # start-up (imports, numba cache) competes for the cores: let the world step a while
+        sim.terminate()
+        rc, _, err = finish(sim, 30)
+    assert rc == 143, err
+    assert "Traceback" not in err
+    assert not any(_alive(k) for k in kids)
+    gt = load_groundtruth(tmp_path / "log")
+    assert len(gt.time_s) > 10
