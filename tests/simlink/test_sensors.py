@@ -166,3 +166,29 @@ def test_case_study_sensor_settings_resolve() -> None:
     model = sen.sensor_model(m.sensors, m.sim.control_period_s)
     assert model.latency_periods == 1  # 4 ms at 250 Hz
     np.testing.assert_allclose(model.stds, [0.05, 0.003, 0.0005, 0.005, 0.001, 1.0])
+
+
+def test_readings_do_not_depend_on_how_often_sensors_are_read() -> None:
+    def final(read_every_step: bool) -> np.ndarray:
+        world = World(_noisy(), [1, 2], seed=21)
+        world.set_initial_state(1, [0.0, 0.0, -10.0], hover=True)
+        for _ in range(300):  # more than one noise block
+            world.step({}, {})
+            if read_every_step:
+                world.sensors(1)
+                world.sensors(2)
+        m = world.sensors(2)
+        return np.concatenate((m.accel_frd, m.gyro_frd, m.position_ned, m.rotor_speeds_rad_s))
+
+    np.testing.assert_array_equal(final(True), final(False))
+
+
+def test_measured_rotor_speeds_of_stopped_rotors_are_never_negative() -> None:
+    world = World(_noisy(), [1])
+    readings = []
+    for _ in range(200):
+        world.step({}, {})
+        readings.append(world.sensors(1).rotor_speeds_rad_s)
+    r = np.array(readings)
+    assert (r >= 0.0).all()
+    assert 0.3 < np.mean(r == 0.0) < 0.7  # about half the draws are clipped at zero
