@@ -86,3 +86,55 @@ class GcsLinkError(OnboardError, RuntimeError):
         self.what = what
         self.problem = problem
         super().__init__(f"{what}: {problem}")
+
+
+class WireError(OnboardError, ValueError):
+    """A consensus message (zenoh ``ref``/``est``/``health``) was rejected on receipt.
+
+    Attributes
+    ----------
+    reason
+        Short machine-friendly reason: ``"size"``, ``"version"``, ``"kind"``,
+        ``"sender"``, ``"nan"``, ``"stale"``, ``"future"``.
+    detail
+        What was wrong, in words.
+    """
+
+    def __init__(self, reason: str, detail: str) -> None:
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"consensus message dropped ({reason}): {detail}")
+
+
+class ZenohSetupError(OnboardError, RuntimeError):
+    """A zenoh session could not be configured or opened for an agent.
+
+    Attributes
+    ----------
+    vehicle_id
+        The agent.
+    problem
+        What went wrong, in words.
+    """
+
+    def __init__(self, vehicle_id: int, problem: str) -> None:
+        self.vehicle_id = vehicle_id
+        self.problem = problem
+        super().__init__(f"agent {vehicle_id}: zenoh: {problem}")
+
+
+class AgentError(OnboardError, RuntimeError):
+    """The agent process cannot run (no simulator, bad wiring).
+
+    Attributes
+    ----------
+    vehicle_id
+        The agent's vehicle.
+    detail
+        What went wrong.
+    """
+
+    def __init__(self, vehicle_id: int, detail: str) -> None:
+        self.vehicle_id = vehicle_id
+        self.detail = detail
+        super().__init__(f"agent {vehicle_id}: {detail}")

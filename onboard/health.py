@@ -1,0 +1,97 @@
+"""Liveliness of neighbours and the "converged" verdict of a follower's observer (pure).
+
+A follower is **not converged** when
+
+* it has heard no neighbour for ``neighbour_timeout_s`` (vehicle time), or
+* its position estimate differs from a live neighbour's (extrapolated to the
+  same instant) by more than ``disagreement_bound_m``.
+
+The agent turns a "not converged" verdict into a failsafe (hold/land). The
+leader is always converged: it publishes its own reference.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from ffcommon.observer_config import ObserverConfig
+from ffcommon.reference import ReferenceSample
+from onboard.observer import extrapolate
+
+
+@dataclass(frozen=True)
+class HealthStatus:
+    """The verdict at one instant."""
+
+    time_s: float
+    """Vehicle time of the verdict (s)."""
+    converged: bool
+    """Whether the estimate may be flown."""
+    reason: str
+    """``"ok"``, ``"leader"``, ``"isolated"`` or ``"disagreement"``."""
+    live_neighbours: tuple[int, ...]
+    """Neighbours heard within the timeout."""
+    disagreement_m: float
+    """Largest position disagreement with a live neighbour (m); 0 when none is live."""
+    newest_age_s: float
+    """Age of the newest neighbour sample (s); inf when none was ever heard."""
+
+
+class HealthMonitor:
+    """Tracks when each neighbour was last heard and judges the estimate.
+
+    Parameters
+    ----------
+    config
+        ``neighbour_timeout_s`` and ``disagreement_bound_m`` are used.
+    neighbours
+        Ids this agent hears (empty for the leader).
+    is_leader
+        The leader is always "converged".
+    start_time_s
+        Vehicle time at which listening began: the timeout runs from here
+        until the first sample arrives.
+    """
+
+    def __init__(self, config: ObserverConfig, neighbours: tuple[int, ...], is_leader: bool,
+                 start_time_s: float) -> None:
+        self.config = config
+        self.neighbours = tuple(neighbours)
+        self.is_leader = is_leader
+        self._start = float(start_time_s)
+        self._heard: dict[int, float] = {}
+
+    def heard(self, vehicle_id: int, time_s: float) -> None:
+        """Record a valid sample of ``vehicle_id`` received at receiver time ``time_s``."""
+        if vehicle_id in self.neighbours:
+            self._heard[vehicle_id] = max(time_s, self._heard.get(vehicle_id, -np.inf))
+
+    def live(self, time_s: float) -> tuple[int, ...]:
+        """Neighbours heard within ``neighbour_timeout_s`` before ``time_s``."""
+        limit = self.config.neighbour_timeout_s
+        return tuple(j for j in self.neighbours if j in self._heard and time_s - self._heard[j] <= limit)
+
+    def assess(self, time_s: float, estimate: ReferenceSample,
+               neighbour_samples: Mapping[int, ReferenceSample]) -> HealthStatus:
+        """The verdict at ``time_s`` for ``estimate`` given the neighbours' latest samples."""
+        newest = max(self._heard.values()) if self._heard else None
+        age = float(time_s - newest) if newest is not None else float("inf")
+        if self.is_leader:
+            return HealthStatus(time_s, True, "leader", (), 0.0, 0.0)
+        live = self.live(time_s)
+        if not live:
+            return HealthStatus(time_s, False, "isolated", (), 0.0, age)
+        own = np.asarray(estimate.position[0], dtype=float)
+        worst = 0.0
+        for j in live:
+            s = neighbour_samples.get(j)
+            if s is None:
+                continue
+            other = np.asarray(extrapolate(s, time_s).position[0], dtype=float)
+            worst = max(worst, float(np.linalg.norm(own - other)))
+        if worst > self.config.disagreement_bound_m:
+            return HealthStatus(time_s, False, "disagreement", live, worst, age)
+        return HealthStatus(time_s, True, "ok", live, worst, age)

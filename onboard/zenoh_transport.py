@@ -1,0 +1,267 @@
+"""Thin zenoh I/O of one agent: publish its sample, receive and validate its neighbours'.
+
+One session per agent, configured by :func:`onboard.zenoh_security.session_config`
+(peer mode, no scouting, endpoints along graph edges, access control, mTLS).
+Subscribers are declared on the *exact* keys of the agents this one hears and
+accept remote samples only. Every payload is decoded by
+:mod:`onboard.consensus_wire` against the receiver's clock; rejects are
+counted by reason. Received samples are kept per neighbour, indexed by their
+control-step sequence, so a lockstep loop can wait for "step k of every live
+neighbour" and a wall-clock loop can take the newest and extrapolate it
+(:meth:`ConsensusTransport.extrapolated`).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import zenoh
+
+from ffcommon.credentials import AgentCredentials
+from ffcommon.mission import CommunicationGraph, Team
+from ffcommon.reference import ReferenceSample
+from onboard.consensus_wire import (FLAG_CONVERGED, FLAG_LEADER, DropCounts, HealthMessage, Kind, SampleMessage,
+                                    decode_health, decode_sample, encode_health, encode_sample)
+from onboard.errors import WireError, ZenohSetupError
+from onboard.health import HealthStatus
+from onboard.observer import extrapolate
+from onboard.zenoh_security import Auth, agent_keys, session_config
+
+Clock = Callable[[], float]
+"""Receiver's vehicle time (s)."""
+
+
+@dataclass
+class TransportStats:
+    """Counters of one agent's receiver (mutable, owned by the transport)."""
+
+    received: dict[int, int] = field(default_factory=dict)
+    """Valid samples per neighbour."""
+    drops: DropCounts = field(default_factory=DropCounts)
+    """Rejected payloads by reason."""
+    latencies_ns: list[int] = field(default_factory=list)
+    """Put-to-callback latency of valid samples (ns, same-host wall clock), the last ``max_latencies``."""
+    published: int = 0
+    """Samples this agent put."""
+
+
+class ConsensusTransport:
+    """The zenoh side of one agent.
+
+    Parameters
+    ----------
+    mission_name, team, graph
+        From the mission (``team`` may carry test ports).
+    vehicle_id
+        This agent.
+    credentials
+        Its zenoh credentials.
+    clock
+        Receiver's vehicle time (s), used to reject stale samples.
+    max_age_s
+        Largest accepted sample age (s).
+    auth
+        ``"mtls"`` or ``"usrpwd"``.
+    host
+        Override of ``team.host``.
+    history
+        Samples kept per neighbour.
+    max_latencies
+        Latency samples kept.
+    """
+
+    def __init__(self, mission_name: str, team: Team, graph: CommunicationGraph, vehicle_id: int,
+                 credentials: AgentCredentials | None, clock: Clock, max_age_s: float, *, auth: Auth = "mtls",
+                 host: str | None = None, history: int = 256, max_latencies: int = 200_000) -> None:
+        self.vehicle_id = vehicle_id
+        self.is_leader = vehicle_id == graph.leader
+        self.heard_ids = graph.neighbours_heard_by(vehicle_id)
+        self._listeners = graph.listeners_of(vehicle_id)
+        self.edge_peers = len(set(self.heard_ids) | set(self._listeners))
+        """Transports this agent has when every graph edge it is on is up."""
+        self.keys = agent_keys(mission_name, vehicle_id)
+        self._neighbour_keys = {j: agent_keys(mission_name, j) for j in self.heard_ids}
+        self._leader = graph.leader
+        self._config = session_config(mission_name, team, graph, vehicle_id, credentials, auth, host)
+        self._clock = clock
+        self._max_age = max_age_s
+        self._history = history
+        self._max_latencies = max_latencies
+        self._cond = threading.Condition()
+        self._samples: dict[int, OrderedDict[int, SampleMessage]] = {j: OrderedDict() for j in self.heard_ids}
+        self._health: dict[int, HealthMessage] = {}
+        self._heard_at: dict[int, float] = {}
+        self.stats = TransportStats(received={j: 0 for j in self.heard_ids})
+        self._session: zenoh.Session | None = None
+        self._subs: dict[tuple[int, str], object] = {}
+        self._pub_sample = None
+        self._pub_health = None
+
+    @property
+    def config(self) -> dict:
+        """The generated zenoh configuration (JSON-able)."""
+        return self._config
+
+    # -- lifecycle -----------------------------------------------------------
+    def open(self) -> "ConsensusTransport":
+        """Open the session, declare publishers and the neighbour subscribers."""
+        try:
+            self._session = zenoh.open(zenoh.Config.from_json5(json.dumps(self._config)))
+        except zenoh.ZError as exc:
+            raise ZenohSetupError(self.vehicle_id, f"cannot open session: {exc}") from None
+        s = self._session
+        own_sample_key = self.keys.ref if self.is_leader else self.keys.est
+        self._pub_sample = s.declare_publisher(own_sample_key, congestion_control=zenoh.CongestionControl.DROP,
+                                               priority=zenoh.Priority.REAL_TIME, express=True)
+        self._pub_health = s.declare_publisher(self.keys.health, congestion_control=zenoh.CongestionControl.DROP,
+                                               priority=zenoh.Priority.DATA_HIGH, express=True)
+        for j in self.heard_ids:
+            k = self._neighbour_keys[j]
+            sample_key = k.ref if j == self._leader else k.est
+            kind = Kind.REF if j == self._leader else Kind.EST
+            self._subs[(j, "sample")] = s.declare_subscriber(
+                sample_key, self._sample_callback(j, kind), allowed_origin=zenoh.Locality.REMOTE)
+            self._subs[(j, "health")] = s.declare_subscriber(
+                k.health, self._health_callback(j), allowed_origin=zenoh.Locality.REMOTE)
+        return self
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (idempotent)."""
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    def __enter__(self) -> "ConsensusTransport":
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def connected_peers(self) -> int:
+        """Number of zenoh peers this session currently has a transport with."""
+        if self._session is None:
+            return 0
+        return len(self._session.info.peers_zid())
+
+    def wait_connected(self, peers: int, timeout_s: float) -> bool:
+        """Wait until at least ``peers`` transports are up and our sample key has a remote subscriber
+        (when anyone listens to this agent); returns whether that happened in time."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            matched = self._pub_sample.matching_status if self._listeners else True
+            if self.connected_peers() >= peers and matched:
+                return True
+            time.sleep(0.01)
+        return False
+
+    def drop_neighbour(self, vehicle_id: int) -> None:
+        """Stop listening to ``vehicle_id`` (undeclare its subscribers): cuts that data link."""
+        for topic in ("sample", "health"):
+            sub = self._subs.pop((vehicle_id, topic), None)
+            if sub is not None:
+                sub.undeclare()
+
+    # -- receive -------------------------------------------------------------
+    def _sample_callback(self, j: int, kind: Kind) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            arrived = time.time_ns()
+            try:
+                msg = decode_sample(sample.payload.to_bytes(), j, self._clock(), self._max_age, kind)
+            except WireError as exc:
+                with self._cond:
+                    self.stats.drops.add(exc.reason)
+                return
+            with self._cond:
+                buf = self._samples[j]
+                buf[msg.sequence] = msg
+                while len(buf) > self._history:
+                    buf.popitem(last=False)
+                self._heard_at[j] = self._clock()
+                self.stats.received[j] += 1
+                if len(self.stats.latencies_ns) < self._max_latencies:
+                    self.stats.latencies_ns.append(arrived - msg.sent_unix_ns)
+                self._cond.notify_all()
+        return on_sample
+
+    def _health_callback(self, j: int) -> Callable[[zenoh.Sample], None]:
+        def on_health(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode_health(sample.payload.to_bytes(), j, self._clock(), self._max_age)
+            except WireError as exc:
+                with self._cond:
+                    self.stats.drops.add(exc.reason)
+                return
+            with self._cond:
+                self._health[j] = msg
+        return on_health
+
+    def latest(self) -> dict[int, ReferenceSample]:
+        """Newest valid sample of every neighbour heard so far (sorted by id)."""
+        with self._cond:
+            out = {}
+            for j in sorted(self._samples):
+                buf = self._samples[j]
+                if buf:
+                    newest = max(buf.values(), key=lambda m: m.sample.time_s)
+                    out[j] = newest.sample
+            return out
+
+    def extrapolated(self, time_s: float) -> dict[int, ReferenceSample]:
+        """:meth:`latest`, each Taylor-extrapolated to ``time_s`` with the derivatives it carries."""
+        return {j: extrapolate(s, time_s) for j, s in self.latest().items()}
+
+    def heard_at(self) -> dict[int, float]:
+        """Receiver time (s) of the last valid sample per neighbour."""
+        with self._cond:
+            return dict(self._heard_at)
+
+    def neighbour_health(self) -> dict[int, HealthMessage]:
+        """Latest health verdict of every neighbour."""
+        with self._cond:
+            return dict(self._health)
+
+    def latest_sequence(self, vehicle_id: int) -> int | None:
+        """Highest step index received from ``vehicle_id`` (None before the first)."""
+        with self._cond:
+            buf = self._samples.get(vehicle_id)
+            return max(buf) if buf else None
+
+    def samples_at(self, sequence: int) -> dict[int, ReferenceSample]:
+        """Samples of step ``sequence`` received so far (sorted by id)."""
+        with self._cond:
+            return {j: self._samples[j][sequence].sample for j in sorted(self._samples)
+                    if sequence in self._samples[j]}
+
+    def wait_for_step(self, sequence: int, neighbours: tuple[int, ...], timeout_s: float) -> dict[int, ReferenceSample]:
+        """Block until every id in ``neighbours`` has delivered step ``sequence`` or ``timeout_s`` passes.
+
+        Returns the samples of that step that did arrive.
+        """
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                missing = [j for j in neighbours if sequence not in self._samples.get(j, {})]
+                remaining = deadline - time.monotonic()
+                if not missing or remaining <= 0.0:
+                    break
+                self._cond.wait(remaining)
+        return self.samples_at(sequence)
+
+    # -- send ----------------------------------------------------------------
+    def publish(self, sequence: int, sample: ReferenceSample, converged: bool) -> None:
+        """Put this agent's sample: the leader's reference or a follower's estimate."""
+        flags = (FLAG_CONVERGED if converged else 0) | (FLAG_LEADER if self.is_leader else 0)
+        kind = Kind.REF if self.is_leader else Kind.EST
+        self._pub_sample.put(encode_sample(kind, self.vehicle_id, sequence, sample, time.time_ns(), flags))
+        self.stats.published += 1
+
+    def publish_health(self, sequence: int, status: HealthStatus) -> None:
+        """Put this agent's health verdict."""
+        self._pub_health.put(encode_health(self.vehicle_id, sequence, status.time_s, time.time_ns(),
+                                           status.converged, status.disagreement_m, status.newest_age_s,
+                                           len(status.live_neighbours)))
