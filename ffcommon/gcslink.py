@@ -8,6 +8,7 @@ travel in ``COMMAND_INT`` because its ``x``/``y`` fields are 32-bit integers
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -15,8 +16,8 @@ MAV_CMD_FF_START_TRAJECTORY = 31010
 """MAV_CMD_USER_1: fly the staged trajectory of a phase from a vehicle time.
 
 COMMAND_INT: ``param1`` phase code (:data:`PHASE_CODES`), ``x`` start time
-(vehicle ms, int32), ``y`` CRC-32 (zlib, as int32 bit pattern) of the file the
-GCS means: the agent refuses unless the staged file has exactly that CRC.
+(vehicle ms, int32), ``y`` :func:`plan_crc` of the file the GCS means (as the
+int32 bit pattern): the agent refuses unless the staged file has exactly it.
 """
 MAV_CMD_FF_FOLLOW_OBSERVER = 31011
 """MAV_CMD_USER_2: a follower flies its observer estimate + formation offset (mission phase).
@@ -59,6 +60,17 @@ def trajectory_path(phase: str) -> str:
     return f"{TRAJECTORY_DIR}/{phase}{TRAJECTORY_SUFFIX}"
 
 
+def plan_crc(data: bytes) -> int:
+    """Identity of a trajectory file: zlib CRC-32 of every byte but the trailing CRC field.
+
+    For a valid file this equals the CRC stored in its last four bytes. (The
+    CRC-32 of a whole file that ends with its own CRC is the same constant for
+    every file, so it cannot identify one.)
+    """
+    body = data[:-4] if len(data) >= 4 else data
+    return zlib.crc32(body) & 0xFFFFFFFF
+
+
 def crc_to_int32(crc: int) -> int:
     """A CRC-32 as the int32 with the same bits (for ``COMMAND_INT.y``)."""
     crc &= 0xFFFFFFFF
@@ -79,4 +91,4 @@ class StartTrajectory:
     start_time_s: float
     """Absolute vehicle time of the start (s)."""
     file_crc32: int
-    """CRC-32 (zlib) of the whole trajectory file the GCS uploaded."""
+    """:func:`plan_crc` of the trajectory file the GCS uploaded."""

@@ -396,7 +396,10 @@ class VehicleLink:
         return self.command(mavlink.MAV_CMD_DO_PAUSE_CONTINUE, (0.0,))
 
     def start_trajectory(self, phase: str, start_time_s: float, file_crc32: int) -> CommandAck:
-        """Fly the staged ``phase`` file (zlib CRC ``file_crc32``) from vehicle time ``start_time_s``."""
+        """Fly the staged ``phase`` file from vehicle time ``start_time_s``.
+
+        ``file_crc32`` is :func:`ffcommon.gcslink.plan_crc` of the file meant; the agent refuses any other.
+        """
         return self.command(gcslink.MAV_CMD_FF_START_TRAJECTORY, (float(gcslink.PHASE_CODES[phase]),), as_int=True,
                             x=int(round(start_time_s * 1000.0)), y=gcslink.crc_to_int32(file_crc32))
 

@@ -36,7 +36,6 @@ import socket
 import sys
 import tempfile
 import time
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -202,7 +201,7 @@ class GcsServer:
         self.last_gcs_heartbeat_s = -math.inf
         """Wall-clock (``clock``) time of the last admitted GCS heartbeat."""
         self.staged_crc: dict[str, int] = {}
-        """zlib CRC-32 of the file staged per phase."""
+        """:func:`ffcommon.gcslink.plan_crc` of the file staged per phase."""
         self.last_rejection: dict[str, tuple[gcslink.UploadReason, str]] = {}
         """Last refused upload per file path: reason and message."""
         try:
@@ -393,6 +392,9 @@ class GcsServer:
         ack = self._enc.command_ack_encode(m.command, result, 0, int(reason), sender[0], sender[1])  # type: ignore[attr-defined]
         self._last_command = (key, now, ack)
         self._send(ack)
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            self._due[mavlink.MAVLINK_MSG_ID_HEARTBEAT] = -math.inf  # report the new phase right after the ACK
+            self._next_due = -math.inf
 
     @staticmethod
     def _verdict(res: CommandResult) -> tuple[int, int, str]:
@@ -520,7 +522,7 @@ class GcsServer:
             self.last_rejection[ftp_path] = (gcslink.UploadReason.PHASE, res.reason)
             self.statustext(f"{ftp_path} rejected: {res.reason}; previous plan kept", mavlink.MAV_SEVERITY_ERROR)
             return
-        crc = zlib.crc32(data) & 0xFFFFFFFF
+        crc = gcslink.plan_crc(data)
         self.staged_crc[traj.phase] = crc
         self.last_rejection.pop(ftp_path, None)
         self.statustext(f"{traj.phase} trajectory staged: {traj.polynomial.n_segments} segments, "
