@@ -66,7 +66,8 @@ def rk4_error_ratios(mission: Mission) -> tuple[list[float], list[float]]:
     def final(n: int) -> np.ndarray:
         st = y0[None].copy()
         dyn.integrate(st, wc[None].copy(), np.zeros(1, dtype=bool), model.params, model.g1, model.g2,
-                      model.sinusoids, np.zeros((1, 6)), 0.0, 1.0 / n, n, np.zeros((1, n + 1, 3)), np.zeros((1, 6)))
+                      model.sinusoids, np.zeros((1, 6)), 0.0, 1.0 / n, n, np.zeros((1, n + 1, 3)), np.zeros((1, 6)),
+                      np.zeros(1))
         return st[0]
 
     ref = final(4096)
@@ -83,7 +84,7 @@ def torque_free_drift(mission: Mission, seconds: float = 5.0) -> tuple[float, fl
     n = int(round(seconds * 1000))
     st = y[None].copy()
     dyn.integrate(st, np.zeros((1, 4)), np.zeros(1, dtype=bool), model.params, model.g1, model.g2, model.sinusoids,
-                  np.zeros((1, 6)), 0.0, 1e-3, n, np.zeros((1, n + 1, 3)), np.zeros((1, 6)))
+                  np.zeros((1, 6)), 0.0, 1e-3, n, np.zeros((1, n + 1, 3)), np.zeros((1, 6)), np.zeros(1))
 
     def inv(s: np.ndarray) -> tuple[float, np.ndarray]:
         w = s[dyn.RATES]

@@ -299,7 +299,7 @@ def derivatives(states: np.ndarray, omega_c: np.ndarray, landed: np.ndarray, par
 def integrate(states: np.ndarray, omega_c: np.ndarray, landed: np.ndarray, params: np.ndarray,
               g1: np.ndarray, g2: np.ndarray, sinusoids: np.ndarray, extra: np.ndarray,
               t0: float, h: float, substeps: int, positions_out: np.ndarray,
-              accel_out: np.ndarray) -> None:  # pragma: no cover - compiled
+              accel_out: np.ndarray, touchdown_out: np.ndarray) -> None:  # pragma: no cover - compiled
     """Advance every vehicle by ``substeps`` fixed RK4 steps of ``h`` seconds, in place.
 
     Parameters
@@ -326,6 +326,9 @@ def integrate(states: np.ndarray, omega_c: np.ndarray, landed: np.ndarray, param
         continuous-time collision check).
     accel_out
         ``(N, 6)``: v̇ (NED) and Ω̇ (FRD) at the end of the period.
+    touchdown_out
+        ``(N,)``: downward speed (m/s) at which the vehicle touched the ground in this
+        period (the end of the step in which it came to rest), 0 if it did not.
     """
     n = states.shape[0]
     k1 = np.empty(17)
@@ -339,6 +342,7 @@ def integrate(states: np.ndarray, omega_c: np.ndarray, landed: np.ndarray, param
     e2 = np.empty(6)
     omega_max = params[5]
     for i in range(n):
+        touchdown_out[i] = 0.0
         for c in range(3):
             positions_out[i, 0, c] = states[i, c]
     for s in range(substeps):
@@ -364,7 +368,11 @@ def integrate(states: np.ndarray, omega_c: np.ndarray, landed: np.ndarray, param
             for k in range(17):
                 y[k] += (h / 6.0) * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
             _finish_step(y, omega_max)
-            landed[i] = _settle_on_ground(y, u, params, g1, g2, e2, tmp, landed[i], prev)
+            vz = y[5]
+            was_landed = landed[i]
+            landed[i] = _settle_on_ground(y, u, params, g1, g2, e2, tmp, was_landed, prev)
+            if landed[i] and not was_landed and vz > touchdown_out[i]:
+                touchdown_out[i] = vz
             for c in range(3):
                 positions_out[i, s + 1, c] = y[c]
     derivatives(states, omega_c, landed, params, g1, g2, sinusoids, extra, t0 + substeps * h, accel_out)

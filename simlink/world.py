@@ -74,15 +74,19 @@ class Collision:
     time_s: float
     """Time of first overlap (s), interpolated inside the physics step."""
     kind: str
-    """``"obstacle"`` (vehicle box against a polytope) or ``"vehicle"`` (separation box of two vehicles)."""
+    """``"obstacle"`` (vehicle box against a polytope), ``"vehicle"`` (separation box of two
+    vehicles) or ``"ground"`` (a touch-down faster than the world's ``crash_speed_m_s``)."""
     a: int
     """Vehicle id (the lower id for a vehicle pair)."""
     b: int | str
-    """The other vehicle's id, or the obstacle's name."""
+    """The other vehicle's id, the obstacle's name, or ``"ground"``."""
     depth_m: float
-    """Largest penetration depth seen so far over the contact (m)."""
+    """Largest penetration depth seen so far over the contact (m); 0 for ``"ground"``."""
     end_time_s: float
     """End of the last control period in which the overlap was seen (s)."""
+    speed_m_s: float = 0.0
+    """Speed at first contact (m/s): of the vehicle (obstacle), of one vehicle relative to the
+    other (vehicle pair), downward at touch-down (ground); averaged over that physics step."""
 
 
 class World:
@@ -102,6 +106,9 @@ class World:
     collision_debounce_s
         A pair must stay clear this long before a new contact of the same pair
         counts as a new event (s).
+    crash_speed_m_s
+        A touch-down faster than this (m/s, downward) is reported as a
+        ``"ground"`` collision; slower ones are landings.
 
     Notes
     -----
@@ -110,7 +117,7 @@ class World:
     """
 
     def __init__(self, mission: Mission, vehicle_ids: Sequence[int] | None = None, *, seed: int | None = None,
-                 collision_debounce_s: float = 0.2) -> None:
+                 collision_debounce_s: float = 0.2, crash_speed_m_s: float = 2.0) -> None:
         self.mission = mission
         ids = tuple(int(v) for v in (mission.team.ids if vehicle_ids is None else vehicle_ids))
         if not ids:
@@ -125,6 +132,7 @@ class World:
         self.substeps: int = sim.substeps
         self.physics_step_s: float = self.control_period_s / self.substeps
         self.collision_debounce_s = float(collision_debounce_s)
+        self.crash_speed_m_s = float(crash_speed_m_s)
         self._vehicle = mission.vehicle
         self._model = dyn.model_arrays(mission.vehicle, mission.disturbances)
         self._obstacles = col.pack_obstacles(mission.obstacles)
@@ -138,6 +146,7 @@ class World:
         self._u = np.zeros((n, 4))
         self._armed = np.zeros(n, dtype=bool)
         self._landed = np.zeros(n, dtype=bool)
+        self._touchdown = np.zeros(n)
         self._omega_c = np.zeros((n, 4))
         self._extra = np.zeros((n, 6))
         self._acc = np.zeros((n, 6))
@@ -296,7 +305,7 @@ class World:
         m = self._model
         t0 = self._k * self.control_period_s
         dyn.integrate(self._y, self._omega_c, self._landed, m.params, m.g1, m.g2, m.sinusoids, self._extra,
-                      t0, self.physics_step_s, self.substeps, self._traj, self._acc)
+                      t0, self.physics_step_s, self.substeps, self._traj, self._acc, self._touchdown)
         self._k += 1
         o = self._obstacles
         hits = col.sweep_contacts(self._traj, t0, self.physics_step_s, self._half_extent, o.axes, o.axis_max,
@@ -304,6 +313,8 @@ class World:
                                   self._pair_entry, self._pair_depth, self._minima)
         if hits or self._open:
             self._book_contacts(hits)
+        if self._touchdown.max() > self.crash_speed_m_s:
+            self._book_touchdowns(t0)
         self._delay.push(self._y)
         self._draw_noise()
         self._compose()
@@ -344,12 +355,35 @@ class World:
             self._open.pop(key, None)
             del self._last_seen[key]
 
+    def _book_touchdowns(self, t0: float) -> None:
+        h = self.physics_step_s
+        for i in np.flatnonzero(self._touchdown > self.crash_speed_m_s):
+            z = self._traj[i, :, 2]
+            k = 1
+            while k < z.shape[0] - 1 and not (z[k] >= 0.0 and z[k - 1] < 0.0):
+                k += 1
+            # The ground is crossed inside step k: interpolate with the touch-down speed.
+            t_hit = t0 + (k - 1) * h + min(h, -z[k - 1] / self._touchdown[i])
+            self.collisions.append(Collision(time_s=t_hit, kind="ground", a=self.vehicle_ids[i], b="ground",
+                                             depth_m=0.0, end_time_s=t_hit, speed_m_s=float(self._touchdown[i])))
+
+    def _entry_speed(self, i: int, j: int | None, entry: float) -> float:
+        """Speed over the physics step of first contact (relative to vehicle row ``j`` if given)."""
+        t0 = self.time_s - self.control_period_s
+        k = min(self.substeps - 1, max(0, int((entry - t0) / self.physics_step_s)))
+        d = self._traj[i, k + 1] - self._traj[i, k]
+        if j is not None:
+            d = d - (self._traj[j, k + 1] - self._traj[j, k])
+        return float(np.linalg.norm(d) / self.physics_step_s)
+
     def _note(self, key: tuple[str, int, int], entry: float, depth: float, a: int, b: int | str,
               t_end: float) -> None:
         idx = self._open.get(key)
         if idx is None:
             self._open[key] = len(self.collisions)
-            self.collisions.append(Collision(time_s=entry, kind=key[0], a=a, b=b, depth_m=depth, end_time_s=t_end))
+            speed = self._entry_speed(key[1], key[2] if key[0] == "vehicle" else None, entry)
+            self.collisions.append(Collision(time_s=entry, kind=key[0], a=a, b=b, depth_m=depth, end_time_s=t_end,
+                                             speed_m_s=speed))
         else:
             old = self.collisions[idx]
             self.collisions[idx] = replace(old, depth_m=max(old.depth_m, depth), end_time_s=t_end)
@@ -391,6 +425,14 @@ class World:
     def state_array(self) -> np.ndarray:
         """``(N, 17)`` true states (layout :mod:`simlink.dynamics`), rows in :attr:`vehicle_ids` order; read-only view."""
         v = self._y.view()
+        v.flags.writeable = False
+        return v
+
+    def measurement_array(self) -> np.ndarray:
+        """``(N, 20)`` sensor readings now (the rows :meth:`sensors` returns: accel, gyro, position, velocity,
+        quaternion, rotor speeds; layout :data:`simlink.sensors.OUTPUT_SIZE`), rows in :attr:`vehicle_ids`
+        order; read-only view, updated in place by :meth:`step`."""
+        v = self._meas.view()
         v.flags.writeable = False
         return v
 

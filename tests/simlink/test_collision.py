@@ -71,6 +71,7 @@ def test_vehicle_driven_into_a_box_gives_one_event_at_the_right_time() -> None:
     assert (c.kind, c.a, c.b) == ("obstacle", 1, "wall")
     # x(t) = 2 t reaches the face at 5 − h.
     assert c.time_s == pytest.approx((5.0 - h) / 2.0, abs=world.physics_step_s)
+    assert c.speed_m_s == pytest.approx(2.0, rel=1e-6)
     assert c.depth_m == pytest.approx(2.0 * (world.time_s - c.time_s), abs=5e-3)
     assert c.end_time_s == pytest.approx(world.time_s)
     assert world.open_collisions == (0,)
@@ -95,6 +96,7 @@ def test_vehicle_passing_through_a_thin_plate_between_samples_is_caught() -> Non
     c = world.collisions[0]
     assert (c.kind, c.b) == ("obstacle", "plate")
     assert c.time_s == pytest.approx((4.99 - x0) / speed, abs=world.physics_step_s)
+    assert c.speed_m_s == pytest.approx(speed, rel=1e-6)
     # Deepest with the box centred in the plate: a 0.01 + 0.01 m shift separates them.
     assert c.depth_m == pytest.approx(0.02, abs=1e-3)
 
@@ -110,6 +112,7 @@ def test_vehicles_crossing_give_one_vehicle_event_with_depth_and_separation_mini
     c = world.collisions[0]
     assert (c.kind, c.a, c.b) == ("vehicle", 1, 2)
     assert c.time_s == pytest.approx((6.0 - 1.2) / 2.0, abs=world.physics_step_s)
+    assert c.speed_m_s == pytest.approx(2.0, rel=1e-6)  # closing speed
     # Deepest at the crossing: min(1.2 − 0.05 in x, 1.2 − 0 in y, 1.2 in z).
     assert c.depth_m == pytest.approx(1.15, abs=1e-6)
     _, sep = world.min_clearances()
@@ -205,3 +208,20 @@ def test_vehicle_pairs_crossing_between_samples_are_caught() -> None:
     assert pd[0, 1] == pytest.approx(0.7)
     assert minima[1] == pytest.approx(0.3)
     assert minima[0] == np.inf  # no obstacles
+
+
+def test_a_fall_is_a_ground_collision_and_a_gentle_landing_is_not() -> None:
+    from ffcommon.frames import GRAVITY_M_S2 as g
+
+    world = World(quiet(), [1, 2])
+    world.set_initial_state(1, [0.0, 0.0, -5.0])  # rotors stopped: free fall from 5 m
+    world.set_initial_state(2, [0.0, 5.0, -0.5], velocity_ned=[0.0, 0.0, 0.5], hover=True)  # sinks at 0.5 m/s
+    for _ in range(int(round(1.5 / world.control_period_s))):
+        world.step({}, {})
+    assert world.state(1).landed and world.state(2).landed
+    assert len(world.collisions) == 1
+    c = world.collisions[0]
+    assert (c.kind, c.a, c.b, c.depth_m) == ("ground", 1, "ground", 0.0)
+    t_hit = np.sqrt(2 * 5.0 / g)
+    assert c.time_s == pytest.approx(t_hit, abs=world.physics_step_s)
+    assert c.speed_m_s == pytest.approx(g * t_hit, abs=g * world.physics_step_s)

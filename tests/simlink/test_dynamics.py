@@ -34,7 +34,7 @@ def _run(y0: np.ndarray, omega_c: np.ndarray, model: dyn.ModelArrays, t0: float,
     traj = np.zeros((1, steps + 1, 3))
     acc = np.zeros((1, 6))
     dyn.integrate(st, omega_c[None].copy(), landed, model.params, model.g1, model.g2, model.sinusoids, ex,
-                  t0, h, steps, traj, acc)
+                  t0, h, steps, traj, acc, np.zeros(1))
     return st[0]
 
 
