@@ -142,11 +142,15 @@ class GroundTruthLog:
 
     def _log_contacts(self) -> None:
         w = self.world
+        still_open = set(w.open_collisions)
         for idx in range(self._collisions_seen, len(w.collisions)):
             self.event({"type": "collision", **collision_record(w.collisions[idx])})
-            self._open_logged.add(idx)
+            if idx in still_open:
+                self._open_logged.add(idx)
+            elif w.collisions[idx].kind != "ground":
+                # Opened and already closed within one period (a graze): still close it in the log.
+                self.event({"type": "collision_end", **collision_record(w.collisions[idx])})
         self._collisions_seen = len(w.collisions)
-        still_open = set(w.open_collisions)
         for idx in sorted(self._open_logged - still_open):
             self.event({"type": "collision_end", **collision_record(w.collisions[idx])})
             self._open_logged.discard(idx)

@@ -103,3 +103,18 @@ def test_load_rejects_missing_and_malformed_logs(tmp_path: Path) -> None:
     np.savez(tmp_path / "groundtruth.npz", time_s=np.zeros(2))
     with pytest.raises(GroundTruthError, match="missing arrays"):
         load_groundtruth(tmp_path)
+
+
+def test_a_crash_on_the_ground_is_one_collision_event_without_an_end(tmp_path: Path) -> None:
+    world = World(quiet(), [1])
+    world.set_initial_state(1, [0.0, 0.0, -3.0])  # rotors stopped: it falls
+    with GroundTruthLog(tmp_path, world) as log:
+        log.record()
+        for _ in range(250):
+            world.step({}, {})
+            log.record()
+    gt = load_groundtruth(tmp_path)
+    assert [(e["type"], e["kind"]) for e in gt.events] == [("collision", "ground")]
+    assert gt.events[0]["speed_m_s"] == pytest.approx(np.sqrt(2 * 9.80665 * 3.0), abs=0.02)
+    assert gt.summary["collision_count"] == 1
+    assert gt.arrays["landed"][-1, 0] and not gt.arrays["landed"][0, 0]
