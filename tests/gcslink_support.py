@@ -100,3 +100,78 @@ def wait_until(predicate: "object", timeout_s: float, pump: "object | None" = No
         else:
             time.sleep(0.02)
     return bool(predicate())  # type: ignore[operator]
+
+
+class UdpRelay:
+    """A lossy, optionally meddling UDP relay between a GCS and an agent, in a thread (real sockets).
+
+    The GCS talks to :attr:`port`; the relay forwards to ``agent_port`` and back,
+    dropping each datagram with probability ``loss`` (seeded, both ways).
+    ``to_agent(datagram) -> datagram | None`` may rewrite or swallow what goes
+    to the agent, after the loss draw; ``inject`` sends extra datagrams to it.
+    """
+
+    def __init__(self, agent_port: int, *, loss: float = 0.0, seed: int = 0,
+                 to_agent: "object | None" = None) -> None:
+        import random
+        import socket
+        import threading
+
+        self._rng = random.Random(seed)
+        self.loss = loss
+        self.to_agent = to_agent
+        self.agent = ("127.0.0.1", agent_port)
+        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.front.bind(("127.0.0.1", 0))
+        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.back.bind(("127.0.0.1", 0))
+        self.port = self.front.getsockname()[1]
+        self.gcs: tuple[str, int] | None = None
+        self.dropped = [0, 0]
+        self.passed = [0, 0]
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def inject(self, datagram: bytes) -> None:
+        """Send ``datagram`` to the agent as if it came from the GCS side."""
+        self.back.sendto(datagram, self.agent)
+
+    def _run(self) -> None:
+        import select
+
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.front, self.back], [], [], 0.05)
+            for sock in ready:
+                try:
+                    data, addr = sock.recvfrom(65536)
+                except OSError:
+                    continue
+                way = 0 if sock is self.front else 1
+                if way == 0:
+                    self.gcs = addr
+                if self._rng.random() < self.loss:
+                    self.dropped[way] += 1
+                    continue
+                self.passed[way] += 1
+                if way == 0:
+                    if self.to_agent is not None:
+                        data = self.to_agent(data)  # type: ignore[operator]
+                        if data is None:
+                            continue
+                    self.back.sendto(data, self.agent)
+                elif self.gcs is not None:
+                    self.front.sendto(data, self.gcs)
+
+    def close(self) -> None:
+        """Stop the thread and close the sockets."""
+        self._stop.set()
+        self._thread.join(2.0)
+        self.front.close()
+        self.back.close()
+
+    def __enter__(self) -> "UdpRelay":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
