@@ -1,0 +1,368 @@
+"""``gcs``: plan, dispatch, fly, watch and report formflight missions.
+
+Exit codes: 0 success, 1 the mission failed (a vehicle refused, went
+silent, a step timed out), 2 bad input (mission file, plan directory, keys,
+an infeasible plan).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import NoReturn
+
+import click
+
+from ffcommon.errors import FormflightError
+from ffcommon.mission import Mission, load_mission
+
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+
+def _fail(message: str, code: int, hint: str = "") -> NoReturn:
+    click.secho(f"gcs: error: {message}", fg="red", err=True)
+    if hint:
+        click.echo(f"gcs: {hint}", err=True)
+    sys.exit(code)
+
+
+def _load(path: str) -> Mission:
+    try:
+        return load_mission(path)
+    except FormflightError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT, "fix the mission file; its format is described in docs/mission-files.md")
+
+
+def _say(text: str) -> None:
+    click.echo(f"{click.style('gcs', fg='cyan')}: {text}")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="formflight")
+def main() -> None:
+    """formflight ground station: plan, dispatch, fly, watch and report missions."""
+
+
+# --------------------------------------------------------------------------------------------
+# plan
+# --------------------------------------------------------------------------------------------
+def plan_mission(mission: Mission, phase: str, mode: str | None, say=_say):
+    """Plan the phases of ``mission``; returns (PlanFiles, summary dict). Raises PlannerError."""
+    from groundstation.planfiles import PlanFiles, encode_plan
+    from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner
+
+    summary: dict = {"mission": mission.name}
+    formation: dict[int, bytes] = {}
+    mission_files: dict[int, bytes] = {}
+    jobs = []
+    if phase in ("formation", "all"):
+        jobs.append(("formation", FormationPhasePlanner(mission)))
+    if phase in ("mission", "all"):
+        jobs.append(("mission", MissionPhasePlanner(mission)))
+    for name, planner in jobs:
+        say(f"planning the {name} phase ({mode or mission.planner.mode} mode)…")
+        plan = planner.plan(mode=mode)
+        cert = plan.certificate
+        summary[name] = {
+            "mode": plan.mode, "solver": plan.solver, "status": plan.status, "cost": plan.cost, "gap": plan.gap,
+            "build_s": plan.build_s, "solve_s": plan.solve_s, "certify_s": plan.certify_s, "wall_s": plan.wall_s,
+            "binaries": plan.n_binaries, "duration_s": plan.duration_s, "certified": cert.passed,
+            "min_obstacle_clearance_m": cert.min_obstacle_clearance_m,
+            "min_pair_separation_m": cert.min_pair_separation_m if math.isfinite(cert.min_pair_separation_m) else None,
+            "max_thrust_n": cert.max_thrust_n, "max_tilt_rad": cert.max_tilt_rad,
+            "max_body_rate_rad_s": cert.max_body_rate_rad_s,
+        }
+        say(f"  {name}: cost {plan.cost:.4g}, {plan.wall_s:.2f} s wall, gap {plan.gap:.2%}, certificate "
+            f"{click.style('PASS', fg='green')}: {cert.summary()}")
+        files = encode_plan(mission, name, plan.trajectories)
+        (formation if name == "formation" else mission_files).update(files)
+    return PlanFiles(formation=formation, mission=mission_files, summary=summary)
+
+
+@main.command()
+@click.argument("mission_path", metavar="MISSION", type=click.Path(dir_okay=False))
+@click.option("--phase", type=click.Choice(["formation", "mission", "all"]), default="all", show_default=True)
+@click.option("--mode", type=click.Choice(["fast", "exact"]), default=None, help="Default: the mission's planner.mode.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Plan directory to write.")
+def plan(mission_path: str, phase: str, mode: str | None, out_dir: str) -> None:
+    """Plan, certify and write one trajectory file per vehicle per phase."""
+    from groundstation.planfiles import write_plan
+    from groundstation.planner.errors import PlannerError
+
+    mission = _load(mission_path)
+    try:
+        files = plan_mission(mission, phase, mode)
+    except PlannerError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT, "the plan is infeasible or unsafe as posed: change the mission and re-plan")
+    written = write_plan(Path(out_dir), files)
+    _say(f"wrote {len(written)} files to {out_dir}")
+
+
+# --------------------------------------------------------------------------------------------
+# keys
+# --------------------------------------------------------------------------------------------
+@main.command()
+@click.argument("mission_path", metavar="MISSION", type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Keystore folder (default: the mission's security.keystore).")
+@click.option("--force", is_flag=True, help="Overwrite existing keys.")
+def keys(mission_path: str, out_dir: str | None, force: bool) -> None:
+    """Generate MAVLink signing keys and zenoh credentials (CA, per-agent certificates)."""
+    from ffcommon.credentials import CredentialsError, generate_zenoh_credentials, zenoh_folder
+    from groundstation.errors import KeystoreError
+    from groundstation.keys import generate_signing_keys
+
+    mission = _load(mission_path)
+    store = Path(out_dir) if out_dir else mission.security.keystore
+    if not force and zenoh_folder(store).exists():
+        _fail(f"{zenoh_folder(store)} exists already", EXIT_BAD_INPUT, "use --force to replace the keys")
+    try:
+        paths = generate_signing_keys(store, mission.team.ids, force=force)
+        generate_zenoh_credentials(store, mission.team.ids, hosts=(mission.team.host,), force=force)
+    except (KeystoreError, CredentialsError) as exc:
+        _fail(str(exc), EXIT_BAD_INPUT, "use --force to replace existing keys")
+    _say(f"wrote {len(paths)} MAVLink signing keys and the zenoh CA + {len(mission.team.ids)} agent certificates "
+         f"to {store} (private permissions)")
+
+
+# --------------------------------------------------------------------------------------------
+# dispatch / run
+# --------------------------------------------------------------------------------------------
+def fly(mission: Mission, files, tlog_dir: Path | None, check=lambda: None, timeout_s: float = 600.0):
+    """Connect, upload, take off, fly both phases, hover at the target, land. Returns FlightTimes."""
+    from groundstation.mission_control import MissionControl
+
+    mc = MissionControl.connect(mission, tlog_dir, _say, check=check)
+    try:
+        n_files = len(files.formation) + len(files.mission)
+        with click.progressbar(length=n_files, label="gcs: uploading trajectories", file=sys.stderr) as bar:
+            mc.upload(files, bar.update)
+        _say(f"uploaded {n_files} trajectory files (CRC verified by every agent)")
+        mc.take_off(mission.takeoff.altitude_m)
+        mc.start_phases(files)
+        mc.watch(timeout_s)
+        if mission.mission_phase is not None:
+            mc.hover(mission.mission_phase.hover_time_s)
+        mc.land()
+        return mc.times
+    finally:
+        mc.close()
+
+
+@main.command()
+@click.argument("mission_path", metavar="MISSION", type=click.Path(dir_okay=False))
+@click.option("--plan", "plan_dir", required=True, type=click.Path(file_okay=False), help="Plan directory from 'gcs plan'.")
+@click.option("--tlogs", "tlog_dir", type=click.Path(file_okay=False), default="tlogs", show_default=True)
+def dispatch(mission_path: str, plan_dir: str, tlog_dir: str) -> None:
+    """Upload a plan to running agents and fly it (formation, mission, land)."""
+    from groundstation.errors import GroundStationError
+    from groundstation.mission_control import MissionFailed
+    from groundstation.planfiles import PlanDirectoryError, read_plan
+
+    mission = _load(mission_path)
+    try:
+        files = read_plan(Path(plan_dir), mission)
+    except PlanDirectoryError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT)
+    try:
+        fly(mission, files, Path(tlog_dir))
+    except MissionFailed as exc:
+        _fail(str(exc), EXIT_FAILED, "check the agents' output; 'gcs land MISSION --all' brings everyone down")
+    except GroundStationError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT)
+    _say("mission complete")
+
+
+@main.command()
+@click.argument("mission_path", metavar="MISSION", type=click.Path(dir_okay=False))
+@click.option("--out", "run_dir", type=click.Path(file_okay=False), default=None,
+              help="Run folder (default: runs/<mission>-<time>).")
+@click.option("--realtime", is_flag=True, help="Pace the simulator to the wall clock instead of lockstep.")
+@click.option("--mode", type=click.Choice(["fast", "exact"]), default=None, help="Planner mode.")
+@click.option("--no-report", is_flag=True, help="Skip the figures and the HTML page.")
+def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None, no_report: bool) -> None:
+    """The main job: plan, start simlink and the agents, fly the mission in SITL, report."""
+    from groundstation.errors import GroundStationError
+    from groundstation.metrics import compute_metrics
+    from groundstation.mission_control import MissionFailed
+    from groundstation.planfiles import write_plan
+    from groundstation.planner.errors import PlannerError
+    from groundstation.sitl import SitlLayout, ensure_keys, start_team
+    from groundstation.supervisor import ChildDied, ProcessSupervisor
+
+    mission = _load(mission_path)
+    out = Path(run_dir) if run_dir else Path("runs") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    layout = SitlLayout(out)
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(mission_path, out / "mission.toml")
+    for made in ensure_keys(mission):
+        _say(f"created {made}")
+    try:
+        files = plan_mission(mission, "all", mode)
+    except PlannerError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT, "the plan is infeasible or unsafe as posed: change the mission and re-plan")
+    write_plan(out / "plan", files)
+    duration = files.formation_duration_s() + files.mission_duration_s() + 120.0
+
+    def interrupted(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupted)
+    code = 0
+    times = None
+    with ProcessSupervisor(layout.process_logs_dir) as sup:
+        start_team(sup, Path(mission_path), mission, layout, realtime=realtime, duration_s=duration)
+        _say(f"started simlink ({'real time' if realtime else 'lockstep'}) and {len(mission.team.ids)} agents; "
+             f"logs in {layout.process_logs_dir}")
+        try:
+            times = fly(mission, files, out / "tlogs", check=sup.check)
+        except MissionFailed as exc:
+            click.secho(f"gcs: mission failed: {exc}", fg="red", err=True)
+            code = EXIT_FAILED
+        except ChildDied as exc:
+            click.secho(f"gcs: {exc}", fg="red", err=True)
+            code = EXIT_FAILED
+        except KeyboardInterrupt:
+            click.secho("gcs: interrupted; stopping every process", fg="yellow", err=True)
+            code = EXIT_FAILED
+        except GroundStationError as exc:
+            click.secho(f"gcs: error: {exc}", fg="red", err=True)
+            code = EXIT_BAD_INPUT
+        sup.stop_all()
+    if times is None:
+        sys.exit(code)
+    metrics = compute_metrics(mission, layout, times)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True), encoding="utf-8")
+    _say(f"metrics: {out / 'metrics.json'}")
+    for key in ("formation_error_m", "reconstruction_error_m", "reconstruction_time_s", "min_separation_m",
+                "min_obstacle_clearance_m", "collisions", "leader_e_p_rms", "all_in_target"):
+        if key in metrics:
+            _say(f"  {key} = {metrics[key]}")
+    if not no_report:
+        from groundstation.report import write_report
+
+        page = write_report(out, mission)
+        _say(f"report: {page}")
+    sys.exit(code)
+
+
+# --------------------------------------------------------------------------------------------
+# status / land / hold
+# --------------------------------------------------------------------------------------------
+def _links(mission: Mission, vehicle: int | None):
+    from groundstation.keys import gcs_signing_key
+    from groundstation.mavclient import VehicleLink
+
+    ids = [vehicle] if vehicle is not None else list(mission.team.ids)
+    for v in ids:
+        if v not in mission.team.ids:
+            _fail(f"no vehicle {v} in the mission (ids {list(mission.team.ids)})", EXIT_BAD_INPUT)
+    return {v: VehicleLink(v, mission.team.host, mission.team.member(v).gcs_port, key=gcs_signing_key(mission, v))
+            for v in ids}
+
+
+@main.command()
+@click.argument("mission_path", metavar="MISSION", type=click.Path(dir_okay=False))
+@click.option("--once", is_flag=True, help="Print one table and exit.")
+@click.option("--interval", type=float, default=1.0, show_default=True, help="Seconds between tables.")
+def status(mission_path: str, once: bool, interval: float) -> None:
+    """Live table of the vehicles: phase, position, link state."""
+    from groundstation.mission_control import PHASE_NAMES
+
+    mission = _load(mission_path)
+    links = _links(mission, None)
+    try:
+        while True:
+            t_end = time.monotonic() + interval
+            while time.monotonic() < t_end:
+                for link in links.values():
+                    link.pump(0.02)
+            rows = [f"{'id':>3} {'phase':<10} {'t (s)':>8} {'x':>8} {'y':>8} {'z':>8} {'link':<6}"]
+            for v, link in links.items():
+                tel = link.telemetry
+                age = time.monotonic() - tel.heartbeat_at_s
+                state = click.style("up", fg="green") if age < 3 else click.style("lost", fg="red")
+                p = tel.position_m
+                rows.append(f"{v:>3} {PHASE_NAMES.get(tel.phase, '?'):<10} {tel.time_boot_s:>8.2f} "
+                            f"{p[0]:>8.2f} {p[1]:>8.2f} {p[2]:>8.2f} {state:<6}")
+            click.echo("\n".join(rows) + "\n")
+            if once:
+                return
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for link in links.values():
+            link.close()
+
+
+def _broadcast(mission_path: str, vehicle: int | None, every: bool, action: str) -> None:
+    from groundstation.errors import LinkError
+
+    if vehicle is None and not every:
+        _fail("name a vehicle with --vehicle I or use --all", EXIT_BAD_INPUT)
+    mission = _load(mission_path)
+    links = _links(mission, vehicle)
+    failed = []
+    for v, link in links.items():
+        try:
+            getattr(link, action)()
+            _say(f"vehicle {v}: {action} accepted")
+        except LinkError as exc:
+            failed.append(v)
+            click.secho(f"gcs: vehicle {v}: {exc}", fg="red", err=True)
+        finally:
+            link.close()
+    if failed:
+        sys.exit(EXIT_FAILED)
+
+
+@main.command()
+@click.argument("mission_path", metavar="MISSION", type=click.Path(dir_okay=False))
+@click.option("--vehicle", type=int, default=None, help="One vehicle's system id.")
+@click.option("--all", "every", is_flag=True, help="Every vehicle of the mission.")
+def land(mission_path: str, vehicle: int | None, every: bool) -> None:
+    """Land one vehicle or all of them."""
+    _broadcast(mission_path, vehicle, every, "land")
+
+
+@main.command()
+@click.argument("mission_path", metavar="MISSION", type=click.Path(dir_okay=False))
+@click.option("--vehicle", type=int, default=None, help="One vehicle's system id.")
+@click.option("--all", "every", is_flag=True, help="Every vehicle of the mission.")
+def hold(mission_path: str, vehicle: int | None, every: bool) -> None:
+    """Hold position: one vehicle or all of them."""
+    _broadcast(mission_path, vehicle, every, "hold")
+
+
+@main.command()
+@click.argument("run_dir", metavar="RUN_DIR", type=click.Path(file_okay=False))
+@click.option("--mission", "mission_path", type=click.Path(dir_okay=False), default=None,
+              help="Mission file (default: the one recorded in the run folder).")
+def report(run_dir: str, mission_path: str | None) -> None:
+    """Figures and an HTML page from a run folder."""
+    from groundstation.report import ReportError, write_report
+
+    run = Path(run_dir)
+    if not run.is_dir():
+        _fail(f"{run}: no such run folder", EXIT_BAD_INPUT, "give the folder that 'gcs run' wrote")
+    if mission_path is None:
+        recorded = run / "mission.toml"
+        if not recorded.exists():
+            _fail(f"{recorded}: missing", EXIT_BAD_INPUT, "pass --mission FILE")
+        mission_path = str(recorded)
+    mission = _load(mission_path)
+    try:
+        page = write_report(run, mission)
+    except ReportError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT)
+    _say(f"report: {page}")
+
+
+if __name__ == "__main__":
+    main()

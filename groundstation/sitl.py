@@ -1,0 +1,96 @@
+"""Bring up a SITL team: ``simlink`` and one ``onboard`` agent per vehicle, as OS processes.
+
+Used by ``gcs run`` and by the process-level tests, so both exercise the
+same command lines. Nothing here talks to the processes: the GCS does that
+over MAVLink like with real vehicles.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from ffcommon.credentials import generate_zenoh_credentials, zenoh_folder
+from ffcommon.mavsign import signing_key_path
+from ffcommon.mission import Mission
+from groundstation.keys import generate_signing_keys
+from groundstation.supervisor import ProcessSupervisor
+
+
+@dataclass(frozen=True)
+class SitlLayout:
+    """Where a SITL run keeps its files."""
+
+    run_dir: Path
+    """The run folder."""
+
+    @property
+    def groundtruth_dir(self) -> Path:
+        """The simulator's ground-truth log."""
+        return self.run_dir / "groundtruth"
+
+    @property
+    def agents_dir(self) -> Path:
+        """The agents' own logs (``agent_<id>.npz``)."""
+        return self.run_dir / "agents"
+
+    @property
+    def process_logs_dir(self) -> Path:
+        """stdout/stderr of every process."""
+        return self.run_dir / "processes"
+
+    @property
+    def simlink_summary(self) -> Path:
+        """The simulator's run summary (JSON)."""
+        return self.run_dir / "simlink.json"
+
+    def staging_dir(self, vehicle_id: int) -> Path:
+        """FTP staging folder of one agent."""
+        return self.run_dir / "staging" / f"vehicle_{vehicle_id}"
+
+
+def ensure_keys(mission: Mission) -> list[str]:
+    """Create the mission's signing keys and zenoh credentials where they are missing.
+
+    Returns
+    -------
+    list of str
+        What was created (for the user), empty when everything existed.
+    """
+    made: list[str] = []
+    store = mission.security.keystore
+    ids = mission.team.ids
+    if mission.security.signing and not all(signing_key_path(store, v).exists() for v in ids):
+        generate_signing_keys(store, ids, force=True)
+        made.append(f"MAVLink signing keys in {store}")
+    folder = zenoh_folder(store)
+    if len(ids) > 1 and not all((folder / f"agent_{v}" / "cert.pem").exists() for v in ids):
+        generate_zenoh_credentials(store, ids, hosts=(mission.team.host,), force=True)
+        made.append(f"zenoh CA and agent certificates in {folder}")
+    return made
+
+
+def simlink_argv(mission_path: Path, layout: SitlLayout, *, realtime: bool, duration_s: float,
+                 extra: tuple[str, ...] = ()) -> list[str]:
+    """Command line of the simulator process."""
+    return [sys.executable, "-m", "simlink.cli", "--mission", str(mission_path),
+            "--realtime" if realtime else "--lockstep", "--duration", f"{duration_s:g}",
+            "--log", str(layout.groundtruth_dir), "--json", str(layout.simlink_summary), "--quiet", *extra]
+
+
+def agent_argv(mission_path: Path, layout: SitlLayout, vehicle_id: int, extra: tuple[str, ...] = ()) -> list[str]:
+    """Command line of one agent process."""
+    return [sys.executable, "-m", "onboard.cli", "--mission", str(mission_path), "--id", str(vehicle_id),
+            "--log", str(layout.agents_dir), "--staging", str(layout.staging_dir(vehicle_id)), *extra]
+
+
+def start_team(supervisor: ProcessSupervisor, mission_path: Path, mission: Mission, layout: SitlLayout, *,
+               realtime: bool = False, duration_s: float | None = None,
+               agent_extra: dict[int, tuple[str, ...]] | None = None) -> None:
+    """Start the simulator and every agent under ``supervisor``."""
+    supervisor.start("simlink", simlink_argv(mission_path, layout, realtime=realtime,
+                                             duration_s=duration_s or mission.sim.duration_s))
+    for vid in mission.team.ids:
+        extra = (agent_extra or {}).get(vid, ())
+        supervisor.start(f"agent-{vid}", agent_argv(mission_path, layout, vid, extra))

@@ -1,0 +1,360 @@
+"""The on-board agent of one vehicle: the product's main loop.
+
+Per control period, driven by the flight hardware's sensor frames (in SITL
+the simulator's ``HIL_SENSOR`` clock is the only clock)::
+
+    read sensors → GCS link → neighbours (zenoh) → observer → phases and
+    failsafes → flatness + INDI → write motors → publish own sample → log
+
+Lockstep determinism: every agent publishes its sample of step k before it
+answers the simulator, and the simulator sends step k + 1 only when every
+agent answered; so when a follower handles step k + 1 its neighbours' step-k
+samples are already on the wire, and it waits for them (briefly: a
+neighbour that missed its deadline is not waited for again until it is
+heard from) before stepping its observer. Runs are then reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ffcommon import hilwire
+from ffcommon.credentials import load_agent_credentials
+from ffcommon.measurement import Measurement
+from ffcommon.mission import Mission
+from ffcommon.quaternion import to_euler_zyx
+from ffcommon.reference import ReferenceSample
+from ffcommon.trajfile import TrajectoryFile
+from onboard.errors import AgentError
+from onboard.gcs_server import GcsServer, ServerConfig, VehicleState
+from onboard.health import HealthMonitor, HealthStatus
+from onboard.indi import IndiController
+from onboard.observer import LeaderObserver
+from onboard.params import standard_parameters
+from onboard.phases import CommandResult, Drive, FailsafeAction, FailsafeSettings, Phase, PhaseMachine
+from onboard.signing import agent_link_signing
+from onboard.zenoh_transport import ConsensusTransport
+
+NEIGHBOUR_WAIT_S = 0.05
+"""Longest wall time a follower waits for a neighbour's previous-step sample."""
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    """How one agent process is wired."""
+
+    sim_host: str
+    """Host of the simulator's HIL endpoint."""
+    sim_port: int
+    """UDP port of the simulator's HIL endpoint for this vehicle."""
+    gcs_host: str
+    """Address the GCS server binds."""
+    gcs_port: int
+    """UDP port of the GCS server."""
+    signing: bool
+    """Whether the GCS link is signed."""
+    staging_dir: Path
+    """FTP staging folder."""
+    log_dir: Path | None
+    """Where to write ``agent_<id>.npz`` at exit (None: no log)."""
+    controller: str
+    """``"indi"`` or ``"smc"``."""
+    zenoh: bool
+    """Whether to join the consensus over zenoh (off only for single-vehicle runs)."""
+    zenoh_auth: str
+    """``"mtls"`` or ``"usrpwd"``."""
+    startup_timeout_s: float
+    """Wall time to wait for the simulator's first sensor frame (s)."""
+    sim_timeout_s: float
+    """Wall time without sensor frames after which the simulator link is lost (s)."""
+
+
+class AgentLog:
+    """Per-period record of the agent (for metrics and reports), kept in growing arrays."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._n = 0
+        self._t = np.zeros(capacity)
+        self._phase = np.zeros(capacity, dtype=np.int8)
+        self._ref = np.zeros((capacity, 18))
+        self._est = np.full((capacity, 18), np.nan)
+        self._pos = np.zeros((capacity, 3))
+        self._converged = np.zeros(capacity, dtype=bool)
+
+    def record(self, t: float, phase: int, ref: ReferenceSample | None, est: ReferenceSample | None,
+               position: np.ndarray, converged: bool) -> None:
+        """Append one period."""
+        if self._n == len(self._t):
+            for name in ("_t", "_phase", "_ref", "_est", "_pos", "_converged"):
+                a = getattr(self, name)
+                grown = np.full((2 * a.shape[0],) + a.shape[1:], np.nan if name == "_est" else 0, dtype=a.dtype)
+                grown[: a.shape[0]] = a
+                setattr(self, name, grown)
+        k = self._n
+        self._t[k] = t
+        self._phase[k] = phase
+        if ref is not None:
+            self._ref[k] = ref.to_vector()
+        else:
+            self._ref[k] = np.nan
+        if est is not None:
+            self._est[k] = est.to_vector()
+        self._pos[k] = position
+        self._converged[k] = converged
+        self._n += 1
+
+    def save(self, path: Path) -> None:
+        """Write ``time_s``, ``phase``, ``reference`` (n, 18), ``estimate`` (n, 18), ``position_ned``, ``converged``."""
+        n = self._n
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, time_s=self._t[:n], phase=self._phase[:n], reference=self._ref[:n],
+                            estimate=self._est[:n], position_ned=self._pos[:n], converged=self._converged[:n])
+
+
+class Agent:
+    """One vehicle's agent; implements the GCS server's ``AgentPort``.
+
+    Parameters
+    ----------
+    mission
+        The mission.
+    vehicle_id
+        This vehicle's system id.
+    options
+        Process wiring.
+    """
+
+    def __init__(self, mission: Mission, vehicle_id: int, options: AgentOptions) -> None:
+        self.mission = mission
+        self.vehicle_id = vehicle_id
+        self.options = options
+        member = mission.team.member(vehicle_id)
+        self.is_leader = vehicle_id == mission.team.leader
+        self.period_s = mission.sim.control_period_s
+        fence_max = mission.planner.workspace_max_m + 2.0
+        fence_max[2] = 1.0  # the ground is never a breach
+        self.failsafe = FailsafeSettings(geofence_min_m=tuple(mission.planner.workspace_min_m - 2.0),
+                                         geofence_max_m=tuple(fence_max))
+        offset = np.concatenate((member.formation_offset_m, [member.formation_offset_yaw_rad]))
+        self.phases = PhaseMachine(vehicle_id, self.is_leader, offset, mission.takeoff.climb_time_s, self.failsafe)
+        if options.controller == "smc":
+            from onboard.smc import SmcController  # the baseline, only when asked for
+
+            self.controller: IndiController = SmcController(
+                mission.vehicle, mission.controller.smc, mission.sim.control_rate_hz)
+        else:
+            self.controller = IndiController(mission.vehicle, mission.controller.indi, mission.sim.control_rate_hz)
+        self._warm_up()
+        self.params = standard_parameters(mission, vehicle_id, self.failsafe)
+        self.params_changed = False
+        self.heard_ids = mission.graph.neighbours_heard_by(vehicle_id)
+        self.observer: LeaderObserver | None = None
+        self.health = HealthMonitor(mission.observer, self.heard_ids, self.is_leader, 0.0)
+        self.health_status = HealthStatus(0.0, True, "leader" if self.is_leader else "starting", (), 0.0, math.inf)
+        self.log = AgentLog()
+        self.meas: Measurement | None = None
+        self.now = 0.0
+        self.step_index = -1
+        self._late: set[int] = set()
+        self.stopping = False
+        """Set (e.g. by a signal handler) to end :meth:`run`."""
+        self._last_ff: ReferenceSample | None = None
+        self._hil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._hil.bind((options.sim_host if options.sim_host != "0.0.0.0" else "", 0))
+        self._hil.setblocking(False)
+        self._sim_addr = (options.sim_host, options.sim_port)
+        self._decoder = hilwire.SensorFrameDecoder()
+        self._actuators = hilwire.ActuatorEncoder(vehicle_id)
+        signing = agent_link_signing(mission, vehicle_id, enabled=options.signing)
+        self.server = GcsServer(ServerConfig(vehicle_id=vehicle_id, port=options.gcs_port, host=options.gcs_host,
+                                             staging_dir=options.staging_dir), self, self.params, signing)
+        self.transport: ConsensusTransport | None = None
+        if options.zenoh and len(mission.team.members) > 1:
+            creds = load_agent_credentials(mission.security.keystore, vehicle_id) if options.zenoh_auth == "mtls" else None
+            self.transport = ConsensusTransport(mission.name, mission.team, mission.graph, vehicle_id, creds,
+                                                lambda: self.now, max_age_s=1.0, auth=options.zenoh_auth).open()
+
+    def _warm_up(self) -> None:
+        """Run the controller once on a synthetic hover so its compiled kernels are ready.
+
+        Compiling mid-flight would stall the first control period by seconds and,
+        in lockstep, get the vehicle declared lost. The controller is rebuilt after.
+        """
+        v = self.mission.vehicle
+        hover = Measurement(time_s=0.0, accel_frd=np.array([0.0, 0.0, -9.80665]), gyro_frd=np.zeros(3),
+                            position_ned=np.array([0.0, 0.0, -1.0]), velocity_ned=np.zeros(3),
+                            quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
+                            rotor_speeds_rad_s=np.full(4, v.hover_rotor_speed_rad_s))
+        self.controller.reset(hover)
+        self.controller.update(hover, ReferenceSample.hover(0.0, hover.position_ned))
+        self.controller = type(self.controller)(v, self.controller.gains, self.mission.sim.control_rate_hz)
+
+    # -- AgentPort -------------------------------------------------------------------------------
+    def vehicle_state(self) -> VehicleState:
+        """The latest measured state."""
+        m = self.meas
+        if m is None:
+            z = np.zeros(3)
+            return VehicleState(0.0, z, z, np.array([1.0, 0, 0, 0]), z, self.phases.phase, False)
+        return VehicleState(m.time_s, m.position_ned, m.velocity_ned, m.quaternion, m.gyro_frd, self.phases.phase,
+                            bool(self.phases.failsafe_reason))
+
+    def arm(self) -> CommandResult:
+        """Arm (the controller's filters start from the current measurement)."""
+        if self.meas is None:
+            return CommandResult(False, "no sensor data yet")
+        result = self.phases.arm(self.now)
+        if result.accepted:
+            self.controller.reset(self.meas)
+        return result
+
+    def disarm(self, force: bool) -> CommandResult:
+        """Disarm."""
+        return self.phases.disarm(self.now, force)
+
+    def takeoff(self, altitude_m: float) -> CommandResult:
+        """Climb to ``altitude_m`` (m above ground)."""
+        if self.meas is None:
+            return CommandResult(False, "no sensor data yet")
+        if not math.isfinite(altitude_m) or altitude_m <= 0.0:
+            altitude_m = self.params.get("MIS_TAKEOFF_ALT")
+        yaw = to_euler_zyx(self.meas.quaternion)[2]
+        return self.phases.takeoff(self.now, self.meas.position_ned, yaw, altitude_m)
+
+    def land(self) -> CommandResult:
+        """Land where the vehicle is."""
+        return self.phases.land(self.now, "commanded")
+
+    def hold(self) -> CommandResult:
+        """Hold position."""
+        return self.phases.hold(self.now, "commanded")
+
+    def stage(self, traj: TrajectoryFile) -> CommandResult:
+        """Keep a checked trajectory file."""
+        if traj.mission_name != self.mission.name:
+            return CommandResult(False, f"file is for mission {traj.mission_name!r}, not {self.mission.name!r}")
+        return self.phases.stage(traj)
+
+    def start(self, phase: str, start_time_s: float, follower_duration_s: float) -> CommandResult:
+        """Schedule ``phase`` at vehicle time ``start_time_s``."""
+        return self.phases.start(phase, start_time_s, self.now, follower_duration_s)
+
+    # -- loop ------------------------------------------------------------------------------------
+    def _apply_params(self) -> None:
+        p = self.params
+        fs = FailsafeSettings(
+            gcs_loss_timeout_s=p.get("FS_GCS_TIMEOUT"), gcs_loss_action=FailsafeAction(int(p.get("FS_GCS_ACTION"))),
+            observer_loss_action=FailsafeAction(int(p.get("FS_OBS_ACTION"))), hold_then_land_s=p.get("FS_HOLD_LAND_T"),
+            geofence_min_m=self.failsafe.geofence_min_m, geofence_max_m=self.failsafe.geofence_max_m,
+            geofence_action=FailsafeAction(int(p.get("FS_GEOF_ACTION"))), land_speed_m_s=p.get("FF_LAND_SPEED"),
+            disarm_after_touchdown_s=self.failsafe.disarm_after_touchdown_s)
+        self.failsafe = fs
+        self.phases.failsafe = fs
+        self.phases.climb_time_s = p.get("FF_CLIMB_TIME")
+
+    def _neighbours(self) -> dict[int, ReferenceSample]:
+        assert self.transport is not None
+        previous = self.step_index - 1
+        waited_for = tuple(j for j in self.heard_ids if j not in self._late)
+        got = self.transport.wait_for_step(previous, waited_for, NEIGHBOUR_WAIT_S) if previous >= 0 else {}
+        self._late = {j for j in self.heard_ids if j not in got}
+        latest = self.transport.latest()
+        for j, s in latest.items():
+            self.health.heard(j, s.time_s)
+        latest.update(got)
+        return latest
+
+    def step(self, meas: Measurement) -> tuple[np.ndarray, bool]:
+        """One control period: returns the rotor commands u (4,) and the armed flag."""
+        self.meas = meas
+        self.now = meas.time_s
+        self.step_index += 1
+        self.server.poll()
+        self._apply_params()
+        est: ReferenceSample | None = None
+        if self.transport is not None and not self.is_leader:
+            neighbours = self._neighbours()
+            if self.observer is None:
+                self.observer = LeaderObserver(self.mission.observer, ReferenceSample.hover(self.now, meas.position_ned),
+                                               {j: 1.0 for j in self.heard_ids})
+            est = self.observer.step(self.now, neighbours)
+            self.health_status = self.health.assess(self.now, est, neighbours)
+            self._last_ff = self.observer.feedforward()
+        gcs_alive = self.server.gcs_heartbeat_age_s() < self.failsafe.gcs_loss_timeout_s
+        self.phases.tick(self.now, meas.position_ned, gcs_alive=gcs_alive, observer_ok=self.health_status.converged)
+        for text in self.phases.events:
+            self.server.statustext(text)
+        self.phases.events.clear()
+        ref = self.phases.reference(self.now, self._last_ff)
+        drive = self.phases.drive()
+        if drive == Drive.FLY and ref is not None:
+            u = self.controller.update(meas, ref)
+        else:
+            u = np.zeros(4)
+        if self.transport is not None:
+            if self.is_leader:
+                own = ref if ref is not None else ReferenceSample.hover(self.now, meas.position_ned)
+                self.transport.publish(self.step_index, own, True)
+            elif est is not None:
+                self.transport.publish(self.step_index, est, self.health_status.converged)
+        self.log.record(self.now, int(self.phases.phase), ref, est, meas.position_ned, self.health_status.converged)
+        return u, drive != Drive.OFF
+
+    def run(self) -> int:
+        """Serve until the simulator link is lost or the process is told to stop; the exit code."""
+        opts = self.options
+        started = False
+        last_rx = time.monotonic()
+        first_try = last_rx
+        hello_due = 0.0
+        fds = [self._hil.fileno(), self.server.fileno()]
+        while not self.stopping:
+            now_wall = time.monotonic()
+            if not started and now_wall >= hello_due:
+                self._hil.sendto(self._actuators.encode(0, (0.0, 0.0, 0.0, 0.0), False), self._sim_addr)
+                hello_due = now_wall + 0.2
+            timeout = 0.2
+            ready, _, _ = select.select(fds, [], [], timeout)
+            if self.server.fileno() in ready:
+                self.server.poll()
+            if self._hil.fileno() in ready:
+                newest: Measurement | None = None
+                while True:  # in real-time mode frames may queue up: fly on the newest only
+                    try:
+                        data = self._hil.recv(65535)
+                    except BlockingIOError:
+                        break
+                    meas = self._decoder.decode(data)
+                    if meas is not None and (newest is None or meas.time_s > newest.time_s):
+                        newest = meas
+                if newest is not None:
+                    started = True
+                    last_rx = time.monotonic()
+                    u, armed = self.step(newest)
+                    time_us = int(round(newest.time_s * 1e6))
+                    self._hil.sendto(self._actuators.encode(time_us, u, armed), self._sim_addr)
+            elapsed = time.monotonic() - (last_rx if started else first_try)
+            if started and elapsed > opts.sim_timeout_s:
+                print(f"agent {self.vehicle_id}: simulator link lost ({elapsed:.1f} s without sensor frames); exiting",
+                      flush=True)
+                return 0
+            if not started and elapsed > opts.startup_timeout_s:
+                raise AgentError(self.vehicle_id, f"no sensor frames from the simulator at "
+                                 f"{opts.sim_host}:{opts.sim_port} within {opts.startup_timeout_s:g} s")
+        return 0
+
+    def close(self) -> None:
+        """Save the log and release sockets and the zenoh session."""
+        if self.options.log_dir is not None:
+            self.log.save(self.options.log_dir / f"agent_{self.vehicle_id}.npz")
+        if self.transport is not None:
+            self.transport.close()
+        self.server.close()
+        self._hil.close()
