@@ -29,8 +29,9 @@ import numpy as np
 
 from ffcommon.errors import MissionError
 from ffcommon.frames import GRAVITY_M_S2
-from ffcommon.hilwire import HEARTBEAT, ActuatorEncoder, FrameEncoder, SensorFrameDecoder
+from ffcommon.hilwire import HEARTBEAT, ActuatorEncoder, FrameEncoder
 from ffcommon.mission import VehicleParams, allocation_matrix, load_mission
+from simlink.hilpack import SensorDatagramDecoder
 
 _MAV_TYPE_ONBOARD_CONTROLLER = 18
 _MAV_AUTOPILOT_INVALID = 8
@@ -114,6 +115,9 @@ class HoverController:
         # compile (or load from numba's cache) now, not on the first period
         _hover_law(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                    self._memory.copy(), self._params)
+        warm = np.zeros(21)
+        warm[13] = 1.0
+        _hover_from_sample(warm, self._memory.copy(), self._params)
 
     def command(self, t: float, pos: tuple, vel: tuple, q: tuple, rates: tuple) -> tuple[float, float, float, float]:
         """Normalised rotor commands u ∈ [0, 1] (rotors 1..4).
@@ -131,6 +135,16 @@ class HoverController:
         """
         return _hover_law(float(t), tuple(map(float, pos)), tuple(map(float, vel)), tuple(map(float, q)),
                           tuple(map(float, rates)), self._memory, self._params)
+
+    def command_from_sample(self, sample: np.ndarray) -> tuple[float, float, float, float]:
+        """:meth:`command` for a decoded sample of :class:`simlink.hilpack.SensorDatagramDecoder`."""
+        return _hover_from_sample(sample, self._memory, self._params)
+
+
+@numba.njit(cache=True)
+def _hover_from_sample(v, memory, p):  # pragma: no cover - compiled
+    """``v`` = [time_us, accel 3, gyro 3, position 3, velocity 3, quaternion 4, rpm 4]."""
+    return _hover_law(v[0] * 1e-6, v[7:10], v[10:13], v[13:17], v[4:7], memory, p)
 
 
 @numba.njit(cache=True)
@@ -243,7 +257,7 @@ def run(host: str, port: int, vehicle_id: int, controller: HoverController, *, s
     -------
     ResponderStats
     """
-    dec = SensorFrameDecoder()
+    dec = SensorDatagramDecoder()
     act = ActuatorEncoder(vehicle_id)
     hello = FrameEncoder(vehicle_id, 191).frame(HEARTBEAT, 0, _MAV_TYPE_ONBOARD_CONTROLLER, _MAV_AUTOPILOT_INVALID,
                                                  0, 0, 3)
@@ -274,16 +288,15 @@ def run(host: str, port: int, vehicle_id: int, controller: HoverController, *, s
             except ConnectionRefusedError:
                 time.sleep(hello_period_s)
                 continue
-            if dec.decode_raw(data) is not None:
+            if dec.decode(data) is not None:
                 break
         sock.settimeout(idle_exit_s)
         while True:
-            raw = dec.decode_raw(data)
-            if raw is not None:
-                time_us, _, gyro, od, _ = raw
-                t = time_us * 1e-6
-                if silent_after_s is None or t < silent_after_s:
-                    u = controller.command(t, od[1:4], od[8:11], od[4:8], gyro)
+            sample = dec.decode(data)
+            if sample is not None:
+                time_us = int(sample[0])
+                if silent_after_s is None or time_us * 1e-6 < silent_after_s:
+                    u = controller.command_from_sample(sample)
                     try:
                         sock.send(act.encode(time_us, u, armed=True))
                         sent += 1

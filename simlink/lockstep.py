@@ -29,6 +29,7 @@ from typing import Protocol
 from ffcommon.hilwire import SensorFrameEncoder
 from simlink.errors import SimError
 from simlink.hil import HilEndpoint
+from simlink.hilpack import SensorBatchEncoder
 from simlink.world import World
 
 LOCKSTEP = "lockstep"
@@ -319,7 +320,7 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
     n_steps = int(round(settings.duration_s / period_s))
     hb_every = max(1, int(round(settings.heartbeat_period_s / period_s)))
     sq_every = max(1, int(round(settings.state_quaternion_period_s / period_s)))
-    encoders = [(v, SensorFrameEncoder(v)) for v in ids]
+    batch = SensorBatchEncoder(ids)
     monitor = _Monitor(world, endpoint, settings.monitor_heartbeat_period_s)
     lockstep = settings.mode == LOCKSTEP
 
@@ -354,15 +355,15 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
         log.record()
     send = endpoint.send
     receive = endpoint.receive
-    sensors = world.sensors
+    measurements = world.measurement_array()
     armed_now = world.armed_array()
     monotonic = time.monotonic
     for k in range(n_steps):
         t_us = k * period_us
         hb = k % hb_every == 0
         sq = k % sq_every == 0
-        for i, (vid, enc) in enumerate(encoders):
-            send(vid, enc.encode(t_us, sensors(vid), heartbeat=hb, state_quaternion=sq, armed=bool(armed_now[i])))
+        for vid, datagram in zip(ids, batch.encode(t_us, measurements, armed_now, heartbeat=hb, state_quaternion=sq)):
+            send(vid, datagram)
         if sq:
             monitor.state(t_us)
         if k % _ABORT_CHECK_STEPS == 0:

@@ -258,3 +258,65 @@ def test_decoder_keeps_last_pose_when_a_datagram_has_only_hil_sensor() -> None:
 def test_wrong_number_of_controls_is_rejected() -> None:
     with pytest.raises(hilwire.HilWireError, match="4 rotor commands"):
         hilwire.ActuatorEncoder(system_id=1).encode(0, [0.5] * 3, True)
+
+
+# --------------------------------------------------------------------------
+# the compiled batch encoder and decoder of simlink.hilpack
+# --------------------------------------------------------------------------
+def _rows(rng: np.random.Generator, n: int) -> np.ndarray:
+    r = rng.normal(size=(n, 20))
+    r[:, 6:9] *= 40.0
+    r[:, 9:12] *= 3.0
+    r[:, 12:16] /= np.linalg.norm(r[:, 12:16], axis=1, keepdims=True)
+    r[:, 16:20] = rng.uniform(100.0, 825.0, (n, 4))
+    return r
+
+
+def _as_measurement(r: np.ndarray) -> Measurement:
+    return Measurement(0.0, r[0:3], r[3:6], r[6:9], r[9:12], r[12:16], r[16:20])
+
+
+def test_batch_encoder_is_byte_identical_to_the_struct_encoder() -> None:
+    from simlink.hilpack import SensorBatchEncoder
+
+    rng = np.random.default_rng(21)
+    ids = (1, 2, 7, 250)
+    batch = SensorBatchEncoder(ids)
+    refs = [hilwire.SensorFrameEncoder(v) for v in ids]
+    for k in range(400):  # enough periods to wrap the sequence numbers
+        rows = _rows(rng, len(ids))
+        rows[0, 9:12] = [400.0, -400.0, 0.0]  # saturates HIL_STATE_QUATERNION's int16 cm/s
+        armed = rng.random(len(ids)) > 0.5
+        hb, sq = k % 7 == 0, k % 3 == 0
+        got = batch.encode(4000 * k, rows, armed, heartbeat=hb, state_quaternion=sq)
+        for i, ref in enumerate(refs):
+            assert bytes(got[i]) == ref.encode(4000 * k, _as_measurement(rows[i]), heartbeat=hb,
+                                               state_quaternion=sq, armed=bool(armed[i])), (k, i)
+
+
+def test_compiled_decoder_matches_the_struct_decoder_and_drops_garbage() -> None:
+    from simlink.hilpack import SensorDatagramDecoder
+
+    rng = np.random.default_rng(22)
+    enc = hilwire.SensorFrameEncoder(3)
+    ref = hilwire.SensorFrameDecoder()
+    dec = SensorDatagramDecoder()
+    for k in range(100):
+        data = enc.encode(4000 * k, _as_measurement(_rows(rng, 1)[0]), heartbeat=k % 5 == 0,
+                          state_quaternion=k % 2 == 0)
+        t, acc, gyro, od, rpm = ref.decode_raw(data)
+        got = dec.decode(data)
+        assert got is not None
+        assert list(got) == [t, *acc, *gyro, *od[1:4], *od[8:11], *od[4:8], *rpm]
+    assert dec.dropped_bytes == 0
+    good = data
+    sensor_start = len(good) - len(_split(good)[-1])  # HIL_SENSOR is the last frame
+    for cut in range(sensor_start + 1, len(good)):
+        assert dec.decode(good[:cut]) is None
+    for bit in range(8 * sensor_start + 8, 8 * len(good)):  # every bit of HIL_SENSOR after its start byte
+        bad = bytearray(good)
+        bad[bit // 8] ^= 1 << (bit % 8)
+        assert dec.decode(bytes(bad)) is None
+    for _ in range(300):
+        assert dec.decode(rng.integers(0, 256, int(rng.integers(0, 400)), dtype=np.uint8).tobytes()) is None
+    assert dec.dropped_bytes > 0
