@@ -9,8 +9,10 @@ caught.
 
 Vehicle–obstacle. The vehicle is the world-aligned box ``c ± h`` (its
 ``body_half_extent_m``), the obstacle a convex polytope. The separation is
-measured on the separating axes of the obstacle's face normals and of the
-world axes (a separating-axis test; exact for box obstacles)::
+measured on the complete set of separating axes of a box and a convex
+polyhedron (:func:`separating_axes`): the obstacle's face normals, the world
+axes (the box's faces) and the cross products of the world axes with the
+obstacle's edges, so the overlap test is exact for any convex obstacle::
 
     gap(c) = max over axes a of the distance between the two projections on a
 
@@ -45,13 +47,47 @@ class ObstacleSet:
     names: tuple[str, ...]
     """Obstacle names, in mission order."""
     axes: np.ndarray
-    """``(A, 3)`` unit separating axes (face normals, then the three world axes) of all obstacles, NED."""
+    """``(A, 3)`` unit separating axes (:func:`separating_axes`) of all obstacles, NED."""
     axis_max: np.ndarray
     """``(A,)`` largest projection of the obstacle's vertices on each axis (m)."""
     axis_min: np.ndarray
     """``(A,)`` smallest projection of the obstacle's vertices on each axis (m)."""
     start: np.ndarray
     """``(O + 1,)`` int64: the axes of obstacle o are rows ``start[o]:start[o + 1]``."""
+
+
+def separating_axes(obstacle: Obstacle) -> np.ndarray:
+    """Every axis a world-aligned box and ``obstacle`` can be separated along, without repeats.
+
+    The face normals of the obstacle, the world axes, and world axis × edge
+    for every edge of the obstacle (an edge joins two faces that share at
+    least two vertices). A box and a convex polyhedron are disjoint iff their
+    projections are disjoint on one of these.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(A, 3)`` unit axes, face normals first, then the world axes.
+    """
+    normals = np.asarray(obstacle.normals, dtype=float)
+    verts = np.asarray(obstacle.vertices, dtype=float)
+    tol = 1e-9 * max(1.0, float(np.abs(verts).max()))
+    on_face = [set(np.flatnonzero(np.abs(verts @ n - off) <= tol)) for n, off in zip(normals, obstacle.offsets)]
+    candidates = [*normals, *np.eye(3)]
+    for i in range(len(normals)):
+        for j in range(i + 1, len(normals)):
+            if len(on_face[i] & on_face[j]) >= 2:
+                edge = np.cross(normals[i], normals[j])
+                candidates.extend(np.cross(e, edge) for e in np.eye(3))
+    axes: list[np.ndarray] = []
+    for c in candidates:
+        n = float(np.linalg.norm(c))
+        if n < 1e-9:
+            continue
+        u = c / n
+        if all(abs(float(u @ a)) < 1.0 - 1e-9 for a in axes):
+            axes.append(u)
+    return np.array(axes)
 
 
 def pack_obstacles(obstacles: tuple[Obstacle, ...] | list[Obstacle]) -> ObstacleSet:
@@ -70,7 +106,7 @@ def pack_obstacles(obstacles: tuple[Obstacle, ...] | list[Obstacle]) -> Obstacle
     axes: list[np.ndarray] = []
     start = [0]
     for o in obstacles:
-        a = np.vstack((np.asarray(o.normals, dtype=float), np.eye(3)))
+        a = separating_axes(o)
         axes.append(a)
         start.append(start[-1] + a.shape[0])
     if axes:
@@ -90,7 +126,7 @@ def box_gap_reference(center: np.ndarray, half_extent: np.ndarray, obstacle: Obs
     Plain NumPy statement of the measure the kernel uses: positive is a
     clearance, negative a penetration depth.
     """
-    axes = np.vstack((obstacle.normals, np.eye(3)))
+    axes = separating_axes(obstacle)
     proj = obstacle.vertices @ axes.T
     c = axes @ np.asarray(center, dtype=float)
     r = np.abs(axes) @ np.asarray(half_extent, dtype=float)

@@ -7,7 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ffcommon.mission import Mission
+from scipy.optimize import linprog
+
+from ffcommon import quaternion as quat
+from ffcommon.mission import Mission, Obstacle
 from simlink import collision as col
 from simlink.world import World
 from tests.simlink.simhelpers import box_obstacle, case_study, quiet
@@ -225,3 +228,32 @@ def test_a_fall_is_a_ground_collision_and_a_gentle_landing_is_not() -> None:
     t_hit = np.sqrt(2 * 5.0 / g)
     assert c.time_s == pytest.approx(t_hit, abs=world.physics_step_s)
     assert c.speed_m_s == pytest.approx(g * t_hit, abs=g * world.physics_step_s)
+
+
+def _rotated_cube(seed: int) -> Obstacle:
+    rng = np.random.default_rng(seed)
+    r = quat.to_rotation_matrix(quat.normalize(rng.normal(size=4)))
+    centre = np.array([10.0, 0.0, -5.0])
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+    normals = np.vstack((np.eye(3), -np.eye(3))) @ r.T
+    return Obstacle(name="cube", vertices=corners @ r.T + centre, normals=normals, offsets=normals @ centre + 1.0)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_overlap_test_is_exact_for_a_tilted_polytope(seed: int) -> None:
+    """SAT with edge axes says 'overlap' exactly when a common point exists (checked by a linear program)."""
+    cube = _rotated_cube(seed)
+    assert col.separating_axes(cube).shape[0] > 6  # edge × world-axis directions are in play
+    he = np.array([0.5, 0.3, 0.4])
+    rng = np.random.default_rng(seed + 100)
+    centres = np.array([10.0, 0.0, -5.0]) + rng.uniform(-2.6, 2.6, size=(200, 3))
+    gaps = _static_gaps(centres, he, (cube,))
+    disagreements = 0
+    for c, g in zip(centres, gaps):
+        bounds = list(zip(c - he, c + he))
+        lp = linprog(np.zeros(3), A_ub=cube.normals, b_ub=cube.offsets, bounds=bounds, method="highs")
+        if abs(g) > 1e-7 and (lp.status == 0) != (g < 0):
+            disagreements += 1
+    assert disagreements == 0
+    assert (gaps < 0).sum() > 20 and (gaps > 0).sum() > 20
+
