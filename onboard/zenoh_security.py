@@ -30,12 +30,17 @@ Authentication
     ``mtls`` (default): ``tls/`` endpoints only (``transport/link/protocols``),
     the mission CA as root, the agent's own certificate on both the listening
     and the connecting side, ``enable_mtls`` and server name verification on.
-    ``usrpwd``: ``tcp/`` endpoints with ``transport/auth/usrpwd`` (weaker: in
-    peer mode every agent holds the dictionary of all passwords).
+    ``usrpwd``: ``tcp/`` endpoints with ``transport/auth/usrpwd``. Weaker: in
+    peer mode every agent holds the dictionary of all passwords, and only the
+    accepting side learns the dialler's user name, so the access-control
+    subjects are the agents' zenoh ids (fixed per agent by :func:`agent_zid`),
+    which a password holder could claim. Membership is authenticated, the
+    per-agent identity is not: use ``mtls``.
 """
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -67,6 +72,11 @@ def agent_keys(mission_name: str, vehicle_id: int) -> AgentKeys:
     return AgentKeys(f"{base}/ref", f"{base}/est", f"{base}/health")
 
 
+def agent_zid(mission_name: str, vehicle_id: int) -> str:
+    """The fixed zenoh id of agent ``vehicle_id`` (hex, no leading zero, unique per mission and agent)."""
+    return "1" + hashlib.sha256(mission_name.encode()).hexdigest()[:12] + f"{vehicle_id:04x}"
+
+
 def endpoint(team: Team, vehicle_id: int, auth: Auth, host: str | None = None) -> str:
     """The listening endpoint of agent ``vehicle_id`` (``tls/host:port`` or ``tcp/host:port``)."""
     proto = "tls" if auth == "mtls" else "tcp"
@@ -88,9 +98,12 @@ def access_control(mission_name: str, graph: CommunicationGraph, vehicle_id: int
     own = list(agent_keys(mission_name, vehicle_id).published(is_leader))
     listeners = graph.listeners_of(vehicle_id)
     heard = graph.neighbours_heard_by(vehicle_id)
-    id_field = "cert_common_names" if auth == "mtls" else "usernames"
-    subjects = [{"id": agent_common_name(j), id_field: [agent_common_name(j)]}
-                for j in sorted(set(listeners) | set(heard))]
+    def subject(j: int) -> dict[str, Any]:
+        if auth == "mtls":
+            return {"id": agent_common_name(j), "cert_common_names": [agent_common_name(j)]}
+        return {"id": agent_common_name(j), "zids": [agent_zid(mission_name, j)]}
+
+    subjects = [subject(j) for j in sorted(set(listeners) | set(heard))]
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     if listeners:
@@ -134,6 +147,7 @@ def session_config(mission_name: str, team: Team, graph: CommunicationGraph, veh
         Transport lease: a silent peer's session is closed after this (ms).
     """
     cfg: dict[str, Any] = {
+        "id": agent_zid(mission_name, vehicle_id),
         "mode": "peer",
         "listen": {"endpoints": [endpoint(team, vehicle_id, auth, host)]},
         "connect": {"endpoints": [endpoint(team, j, auth, host) for j in dialled_agents(graph, vehicle_id)],
