@@ -340,19 +340,28 @@ def integrate(states: np.ndarray, omega_c: np.ndarray, landed: np.ndarray, param
     e0 = np.empty(6)
     e1 = np.empty(6)
     e2 = np.empty(6)
+    b0 = np.empty(6)
+    b1 = np.empty(6)
+    b2 = np.empty(6)
     omega_max = params[5]
     for i in range(n):
         touchdown_out[i] = 0.0
         for c in range(3):
             positions_out[i, 0, c] = states[i, c]
+    none = np.zeros(6)
     for s in range(substeps):
         t = t0 + s * h
+        # The mission's sinusoids are the same for every vehicle: evaluate them once per stage time.
+        _external(sinusoids, none, t, b0)
+        _external(sinusoids, none, t + 0.5 * h, b1)
+        _external(sinusoids, none, t + h, b2)
         for i in range(n):
             y = states[i]
             u = omega_c[i]
-            _external(sinusoids, extra[i], t, e0)
-            _external(sinusoids, extra[i], t + 0.5 * h, e1)
-            _external(sinusoids, extra[i], t + h, e2)
+            for k in range(6):
+                e0[k] = b0[k] + extra[i, k]
+                e1[k] = b1[k] + extra[i, k]
+                e2[k] = b2[k] + extra[i, k]
             for k in range(17):
                 prev[k] = y[k]
             _derivative(y, u, params, g1, g2, e0, k1)
