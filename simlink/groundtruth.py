@@ -105,6 +105,12 @@ class GroundTruthLog:
         self._event_count = 0
         self._lost: list[int] = []
         self._closed = False
+        # The world updates these arrays in place, so views taken once stay current.
+        self._src_state = world.state_array()
+        self._src_accel = world.acceleration_array()[:, :3]
+        self._src_cmd = world.commands_array()
+        self._src_armed = world.armed_array()
+        self._src_landed = world.landed_array()
 
     def __enter__(self) -> GroundTruthLog:
         return self
@@ -124,11 +130,11 @@ class GroundTruthLog:
             self._grow()
         w = self.world
         self._time[k] = w.time_s
-        self._state[k] = w.state_array()
-        self._accel[k] = w.acceleration_array()[:, :3]
-        self._cmd[k] = w.commands_array()
-        self._armed[k] = w.armed_array()
-        self._landed[k] = w.landed_array()
+        self._state[k] = self._src_state
+        self._accel[k] = self._src_accel
+        self._cmd[k] = self._src_cmd
+        self._armed[k] = self._src_armed
+        self._landed[k] = self._src_landed
         self._k = k + 1
         if len(w.collisions) != self._collisions_seen or self._open_logged:
             self._log_contacts()

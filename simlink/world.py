@@ -142,6 +142,8 @@ class World:
         self._w_span = mission.vehicle.rotor_speed_max_rad_s - self._w_min
 
         self._k = 0
+        # These buffers are only ever updated in place: the read-only views handed out by
+        # state_array() and friends stay current (the ground-truth log relies on it).
         self._y = np.zeros((n, dyn.STATE_SIZE))
         self._u = np.zeros((n, 4))
         self._armed = np.zeros(n, dtype=bool)
