@@ -135,10 +135,18 @@ def test_runs_are_deterministic_and_views_are_read_only() -> None:
 
     np.testing.assert_array_equal(run(), run())
     world = World(case_study())
-    for view in (world.state_array(), world.commands_array(), world.armed_array(), world.landed_array(),
-                 world.acceleration_array()):
+    views = (world.state_array(), world.commands_array(), world.armed_array(), world.landed_array(),
+             world.acceleration_array())
+    for view in views:
         with pytest.raises(ValueError):
             view[0] = 1
+    # Views taken once stay current while the world steps.
+    world.step({2: np.full(4, 0.9)}, {2: True})
+    for _ in range(100):
+        world.step({}, {})
+    np.testing.assert_array_equal(views[0][1, 0:3], world.state(2).position_ned)
+    assert views[0][1, 2] < -0.1 and views[2][1] and not views[3][1]
+    np.testing.assert_array_equal(views[4][1, 0:3], world.state(2).acceleration_ned)
 
 
 def test_hover_helper_stays_on_ground_when_placed_there_and_gravity_reads_right() -> None:
