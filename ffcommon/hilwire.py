@@ -415,9 +415,8 @@ class SensorFrameDecoder:
 # --------------------------------------------------------------------------
 # agent -> sim
 # --------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ActuatorCommand:
-    """One HIL_ACTUATOR_CONTROLS as the simulator reads it."""
+class ActuatorCommand(NamedTuple):
+    """One HIL_ACTUATOR_CONTROLS as the simulator reads it (a named tuple: one per vehicle and period)."""
 
     time_us: int
     """The HIL_SENSOR time (µs) this command answers."""

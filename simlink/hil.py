@@ -17,6 +17,7 @@ import select
 import socket
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from ffcommon.hilwire import ActuatorCommand, ActuatorDecoder, WireStats
 from simlink.errors import SimError
@@ -53,9 +54,8 @@ class PortStats:
     """Last address a valid frame came from (where the simulator answers)."""
 
 
-@dataclass(frozen=True)
-class Arrival:
-    """What one receive pass found on one vehicle port."""
+class Arrival(NamedTuple):
+    """What one receive pass found on one vehicle port (a named tuple: several per period)."""
 
     vehicle_id: int
     """The port's vehicle."""
@@ -144,34 +144,30 @@ class HilEndpoint:
                 pass
 
     def receive(self, timeout_s: float) -> list[Arrival]:
-        """Wait up to ``timeout_s`` for datagrams, then drain every readable port.
+        """Wait up to ``timeout_s`` for datagrams, then read one datagram from every readable port.
 
-        Returns an empty list on timeout. Malformed datagrams are counted in
-        :attr:`stats` and never raise.
+        One datagram per port and call: the next call's ``poll`` returns at
+        once if more are queued, and no call ends in a costly would-block
+        exception. Returns an empty list on timeout. Malformed datagrams are
+        counted in :attr:`stats` and never raise.
         """
         ready = self._poll.poll(max(0.0, timeout_s) * 1000.0)
         out: list[Arrival] = []
         for fd, _ in ready:
             vid, sock, dec = self._by_fd[fd]
-            cmds: list[ActuatorCommand] = []
-            valid = 0
-            while True:
-                try:
-                    data, addr = sock.recvfrom(_MAX_DATAGRAM)
-                except BlockingIOError:
-                    break
-                except OSError as exc:
-                    # ICMP port-unreachable from an earlier send to a vanished agent
-                    if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
-                        continue
-                    raise
-                c, n = dec.decode(data)
-                if n:
-                    self.stats[vid].peer = addr
-                    valid += n
-                    cmds.extend(c)
-            if valid:
-                out.append(Arrival(vid, tuple(cmds), valid))
+            try:
+                data, addr = sock.recvfrom(_MAX_DATAGRAM)
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                # ICMP port-unreachable from an earlier send to a vanished agent
+                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                    continue
+                raise
+            cmds, n = dec.decode(data)
+            if n:
+                self.stats[vid].peer = addr
+                out.append(Arrival(vid, tuple(cmds), n))
         return out
 
     def close(self) -> None:
