@@ -65,6 +65,13 @@ MAX_PEERS = 4
 STATUSTEXT_CHARS = 50
 
 
+def _whole(value: float) -> int:
+    """A float command parameter as an int; -1 when it is not a finite whole number in int32 range."""
+    if not math.isfinite(value) or value != int(value) or abs(value) >= 2**31:
+        return -1
+    return int(value)
+
+
 @dataclass(frozen=True)
 class VehicleState:
     """What the server reports about the vehicle (the agent's view of itself)."""
@@ -111,6 +118,9 @@ class AgentPort(Protocol):
 
     def start(self, phase: str, start_time_s: float, follower_duration_s: float) -> CommandResult:
         """Fly ``phase`` from vehicle time ``start_time_s`` (staged file, or the observer for a follower)."""
+
+    def schedule_takeoff(self, start_time_s: float, altitude_m: float) -> CommandResult:
+        """Arm and take off at vehicle time ``start_time_s`` to ``altitude_m`` (NaN: the parameter)."""
 
 
 @dataclass(frozen=True)
@@ -412,6 +422,11 @@ class GcsServer:
             alt = extra[2] if not is_int else float(extra[2])
             if not math.isfinite(alt) or alt <= 0.0:
                 alt = self.params.get("MIS_TAKEOFF_ALT") if "MIS_TAKEOFF_ALT" in self.params else float("nan")
+            if "MIS_TAKEOFF_ALT" in self.params:
+                spec = self.params.spec("MIS_TAKEOFF_ALT")
+                if not spec.minimum <= alt <= spec.maximum:
+                    return (mavlink.MAV_RESULT_DENIED, 0,
+                            f"take-off altitude {alt:g} m outside [{spec.minimum:g}, {spec.maximum:g}] m")
             return self._verdict(agent.takeoff(alt))
         if command == mavlink.MAV_CMD_NAV_LAND:
             return self._verdict(agent.land())
@@ -434,10 +449,16 @@ class GcsServer:
             if not math.isfinite(duration) or duration <= 0.0:
                 return mavlink.MAV_RESULT_DENIED, 0, f"mission duration {duration} s must be positive"
             return self._verdict(agent.start("mission", int(extra[0]) / 1000.0, duration))
+        if command == gcslink.MAV_CMD_FF_SCHEDULE_TAKEOFF:
+            if not is_int:
+                return mavlink.MAV_RESULT_DENIED, 0, "send this command as COMMAND_INT (x = take-off ms)"
+            return self._verdict(agent.schedule_takeoff(int(extra[0]) / 1000.0, float(p[0])))
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(int(p[0]), float(p[1]))
+            if not math.isfinite(p[1]):
+                return mavlink.MAV_RESULT_DENIED, 0, f"interval {p[1]} is not a number of microseconds"
+            return self._set_interval(_whole(p[0]), float(p[1]))
         if command in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = int(p[0]) if command == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            mid = _whole(p[0]) if command == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
             return self._request_message(mid)
         if command == mavlink.MAV_CMD_DO_SET_MODE:
             return self._set_mode(p)
@@ -446,7 +467,7 @@ class GcsServer:
     def _set_mode(self, p: tuple) -> tuple[int, int, str]:
         # MAVSDK's hold() on a non-ArduPilot vehicle sends PX4's AUTO.LOITER; the PX4 modes that
         # match one of our commands are accepted as that command, the rest are refused.
-        main, sub = (int(p[1]), int(p[2])) if math.isfinite(p[1]) and math.isfinite(p[2]) else (-1, -1)
+        main, sub = _whole(p[1]), _whole(p[2])
         if main == PX4_MODE_AUTO and sub == PX4_AUTO_LOITER:
             return self._verdict(self.agent.hold())
         if main == PX4_MODE_AUTO and sub == PX4_AUTO_LAND:
@@ -455,7 +476,7 @@ class GcsServer:
 
     def _start_trajectory(self, p: tuple, extra: tuple) -> tuple[int, int, str]:
         codes = {v: k for k, v in gcslink.PHASE_CODES.items()}
-        phase = codes.get(int(p[0])) if math.isfinite(p[0]) else None
+        phase = codes.get(_whole(p[0]))
         if phase is None:
             return mavlink.MAV_RESULT_DENIED, 0, f"unknown phase code {p[0]}"
         want = gcslink.int32_to_crc(int(extra[1]))

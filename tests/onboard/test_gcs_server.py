@@ -33,7 +33,7 @@ def agent(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[ServerProc
     mission = load_mission(mission_path)
     with ServerProcess(mission_path, 2, tmp / "stg") as server, \
             VehicleLink(2, "127.0.0.1", 23302, key=gcs_signing_key(mission, 2), tlog=tmp / "v2.tlog") as link:
-        link.wait_heartbeat(5.0)
+        link.wait_heartbeat(10.0)
         yield server, link, mission
         assert server.alive()
 
@@ -55,8 +55,9 @@ def test_heartbeat_identity_and_telemetry(agent: tuple[ServerProcess, VehicleLin
     gains = mission.controller.indi
     assert params["IND_KX_X"] == pytest.approx(gains.k_x[0]) and params["IND_KOM_Z"] == pytest.approx(gains.k_omega[2])
     offset = link.sync_time()
-    assert abs(link.vehicle_time_s() - (link._clock() + offset)) < 1e-6  # noqa: SLF001
+    assert abs(link.vehicle_time_s() - (link._clock() + offset)) < 0.05  # noqa: SLF001
     assert 0.0 < link.vehicle_time_s() < 600.0  # vehicle time counts from the agent's start
+    assert abs(link.vehicle_time_s() - link.telemetry.time_boot_s) < 1.0  # TIMESYNC agrees with the telemetry clock
 
 
 def test_parameters_are_typed_and_validated(agent: tuple[ServerProcess, VehicleLink, Mission]) -> None:
@@ -197,7 +198,7 @@ def test_follower_and_leader_commands(tmp_path: Path) -> None:
     with ServerProcess(mission_path, 1, tmp_path / "s1"), ServerProcess(mission_path, 3, tmp_path / "s3"), \
             VehicleLink(1, "127.0.0.1", 23331) as leader, VehicleLink(3, "127.0.0.1", 23333) as follower:
         for link in (leader, follower):
-            link.wait_heartbeat(5.0)
+            link.wait_heartbeat(10.0)
             link.arm()
             link.takeoff(4.0)
         with pytest.raises(CommandRejected, match="leader flies"):

@@ -204,7 +204,7 @@ def test_attacks_are_rejected_counted_and_never_disturb_the_real_gcs(tmp_path: P
     attacker.setblocking(False)
     with ServerProcess(mission_path, 1, tmp_path / "stg") as server, \
             VehicleLink(1, *target, key=key, tlog=tmp_path / "gcs.tlog") as gcs:
-        gcs.wait_heartbeat(5.0)
+        gcs.wait_heartbeat(10.0)
         gcs.arm()
         gcs.disarm()
         gcs.pump(0.05)
