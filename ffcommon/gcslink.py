@@ -24,6 +24,12 @@ MAV_CMD_FF_FOLLOW_OBSERVER = 31011
 
 COMMAND_INT: ``param1`` duration of the mission phase (s), ``x`` start time (vehicle ms, int32).
 """
+MAV_CMD_FF_SCHEDULE_TAKEOFF = 31012
+"""MAV_CMD_USER_3: arm and take off at a vehicle time (a synchronised start of the team).
+
+COMMAND_INT: ``param1`` altitude above ground (m; NaN: ``MIS_TAKEOFF_ALT``), ``x`` take-off time
+(vehicle ms, int32). Accepted on the ground, also before the flight hardware streams sensors.
+"""
 PHASE_CODES = {"formation": 1, "mission": 2}
 """Phase codes of trajectory files and of :data:`MAV_CMD_FF_START_TRAJECTORY`."""
 TRAJECTORY_DIR = "/traj"

@@ -134,18 +134,29 @@ def keys(mission_path: str, out_dir: str | None, force: bool) -> None:
 # --------------------------------------------------------------------------------------------
 # dispatch / run
 # --------------------------------------------------------------------------------------------
-def fly(mission: Mission, files, tlog_dir: Path | None, check=lambda: None, timeout_s: float = 600.0):
-    """Connect, upload, take off, fly both phases, hover at the target, land. Returns FlightTimes."""
+def fly(mission: Mission, files, tlog_dir: Path | None, check=lambda: None, timeout_s: float = 600.0,
+        start_simulator=None):
+    """Connect, upload, take off, fly both phases, hover at the target, land. Returns FlightTimes.
+
+    With ``start_simulator`` (a SITL run) the whole timeline is scheduled in
+    vehicle time before the simulator is started, so lockstep runs repeat
+    exactly; without it (vehicles already running) the GCS takes off, then
+    schedules the phases a moment ahead.
+    """
     from groundstation.mission_control import MissionControl
 
-    mc = MissionControl.connect(mission, tlog_dir, _say, check=check)
+    mc = MissionControl.connect(mission, tlog_dir, _say, check=check, require_sensors=start_simulator is None)
     try:
         n_files = len(files.formation) + len(files.mission)
         with click.progressbar(length=n_files, label="gcs: uploading trajectories", file=sys.stderr) as bar:
             mc.upload(files, bar.update)
         _say(f"uploaded {n_files} trajectory files (CRC verified by every agent)")
-        mc.take_off(mission.takeoff.altitude_m)
-        mc.start_phases(files)
+        if start_simulator is not None:
+            mc.schedule(files, takeoff_time_s=1.0)
+            start_simulator()
+        else:
+            mc.take_off(mission.takeoff.altitude_m)
+            mc.start_phases(files)
         mc.watch(timeout_s)
         if mission.mission_phase is not None:
             mc.hover(mission.mission_phase.hover_time_s)
@@ -193,7 +204,7 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     from groundstation.mission_control import MissionFailed
     from groundstation.planfiles import write_plan
     from groundstation.planner.errors import PlannerError
-    from groundstation.sitl import SitlLayout, ensure_keys, start_team
+    from groundstation.sitl import SitlLayout, ensure_keys, start_agents, start_simulator
     from groundstation.supervisor import ChildDied, ProcessSupervisor
 
     mission = _load(mission_path)
@@ -217,11 +228,15 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     code = 0
     times = None
     with ProcessSupervisor(layout.process_logs_dir) as sup:
-        start_team(sup, Path(mission_path), mission, layout, realtime=realtime, duration_s=duration)
-        _say(f"started simlink ({'real time' if realtime else 'lockstep'}) and {len(mission.team.ids)} agents; "
-             f"logs in {layout.process_logs_dir}")
+        start_agents(sup, Path(mission_path), mission, layout)
+        _say(f"started {len(mission.team.ids)} agents; logs in {layout.process_logs_dir}")
+
+        def simulator() -> None:
+            start_simulator(sup, Path(mission_path), mission, layout, realtime=realtime, duration_s=duration)
+            _say(f"started simlink ({'real time' if realtime else 'lockstep'})")
+
         try:
-            times = fly(mission, files, out / "tlogs", check=sup.check)
+            times = fly(mission, files, out / "tlogs", check=sup.check, start_simulator=simulator)
         except MissionFailed as exc:
             click.secho(f"gcs: mission failed: {exc}", fg="red", err=True)
             code = EXIT_FAILED

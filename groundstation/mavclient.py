@@ -403,6 +403,11 @@ class VehicleLink:
         return self.command(gcslink.MAV_CMD_FF_START_TRAJECTORY, (float(gcslink.PHASE_CODES[phase]),), as_int=True,
                             x=int(round(start_time_s * 1000.0)), y=gcslink.crc_to_int32(file_crc32))
 
+    def schedule_takeoff(self, start_time_s: float, altitude_m: float) -> CommandAck:
+        """Arm and take off at vehicle time ``start_time_s`` (synchronised team start)."""
+        return self.command(gcslink.MAV_CMD_FF_SCHEDULE_TAKEOFF, (float(altitude_m),), as_int=True,
+                            x=int(round(start_time_s * 1000.0)))
+
     def follow_observer(self, start_time_s: float, duration_s: float) -> CommandAck:
         """A follower flies its observer estimate + offset from ``start_time_s`` for ``duration_s``."""
         return self.command(gcslink.MAV_CMD_FF_FOLLOW_OBSERVER, (float(duration_s),), as_int=True,

@@ -14,7 +14,8 @@ All figures are one flat JSON object (``metrics.json`` of a run folder):
   time, from the simulator), ``collisions``.
 - ``leader_e_p_rms``, ``leader_e_p_max`` (m): leader tracking error over the
   formation and mission phases; ``e_p_rms_<id>`` for every vehicle.
-- ``all_in_target``: every vehicle inside the target area at the end.
+- ``all_in_target``: every vehicle inside the target area at the end of the
+  hover at the target (mission end + ``hover_time_s``).
 """
 
 from __future__ import annotations
@@ -141,7 +142,7 @@ def compute_metrics(mission: Mission, layout: SitlLayout, flight) -> dict:
     out["leader_e_p_max"] = out.get(f"e_p_max_{leader}", math.nan)
 
     if mission.mission_phase is not None:
-        k_end = _at(t, flight.at_target_s)
+        k_end = _at(t, flight.mission_end_s + mission.mission_phase.hover_time_s)
         target = mission.mission_phase.target
         out["all_in_target"] = bool(all(target.contains(pos[k_end, col[v]]) for v in ids))
     return out

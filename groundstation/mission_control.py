@@ -81,8 +81,8 @@ class MissionControl:
     @classmethod
     def connect(cls, mission: Mission, tlog_dir: Path | None, say: Callable[[str], None], *,
                 check: Callable[[], None] = lambda: None, timeout_s: float = 60.0,
-                host: str | None = None) -> "MissionControl":
-        """Open a signed link to every vehicle and wait until each streams sensor-backed telemetry."""
+                host: str | None = None, require_sensors: bool = True) -> "MissionControl":
+        """Open a signed link to every vehicle and wait for its heartbeat (and sensor-backed telemetry)."""
         links: dict[int, VehicleLink] = {}
         try:
             for vid in mission.team.ids:
@@ -95,8 +95,9 @@ class MissionControl:
             mc = cls(mission, links, say, check)
             mc._wait(lambda: all(l.telemetry.heartbeat_at_s > -math.inf for l in links.values()), timeout_s,
                      "connect", lambda: "no heartbeat from " + mc._lagging(lambda l: l.telemetry.heartbeat_at_s > -math.inf))
-            mc._wait(lambda: all(l.telemetry.time_boot_s > 0.2 for l in links.values()), timeout_s, "connect",
-                     lambda: "no telemetry with sensor data from " + mc._lagging(lambda l: l.telemetry.time_boot_s > 0.2))
+            if require_sensors:
+                mc._wait(lambda: all(l.telemetry.time_boot_s > 0.2 for l in links.values()), timeout_s, "connect",
+                         lambda: "no telemetry with sensor data from " + mc._lagging(lambda l: l.telemetry.time_boot_s > 0.2))
         except BaseException:
             for link in links.values():
                 link.close()
@@ -206,6 +207,32 @@ class MissionControl:
         self.times.mission_end_s = t_m + duration
         self.say(f"formation phase at t = {t_f:.2f} s, mission phase at t = {t_m:.2f} s "
                  f"(vehicle time; simulator at {rate:.1f}x real time)")
+
+    def schedule(self, plan: PlanFiles, takeoff_time_s: float) -> None:
+        """Schedule the whole timeline in vehicle time: take-off, formation phase, mission phase.
+
+        Sent before the simulator runs, this makes a lockstep run reproducible:
+        nothing depends on when a command crossed the wire.
+        """
+        m = self.mission
+        t_f = takeoff_time_s + m.takeoff.climb_time_s + m.takeoff.settle_time_s
+        t_m = t_f + plan.formation_duration_s()
+        duration = plan.mission_duration_s()
+        try:
+            for vid, link in self.links.items():
+                link.schedule_takeoff(takeoff_time_s, m.takeoff.altitude_m)
+            for vid, link in self.links.items():
+                link.start_trajectory("formation", t_f, gcslink.plan_crc(plan.formation[vid]))
+                if vid == m.team.leader:
+                    link.start_trajectory("mission", t_m, gcslink.plan_crc(plan.mission[vid]))
+                else:
+                    link.follow_observer(t_m, duration)
+        except LinkError as exc:
+            raise MissionFailed("schedule", str(exc)) from None
+        self.times.formation_start_s, self.times.mission_start_s = t_f, t_m
+        self.times.mission_end_s = t_m + duration
+        self.say(f"scheduled: take-off at t = {takeoff_time_s:g} s, formation phase at {t_f:g} s, "
+                 f"mission phase at {t_m:g} s, mission end at {t_m + duration:g} s (vehicle time)")
 
     def watch(self, timeout_s: float, on_tick: Callable[[], None] = lambda: None) -> None:
         """Wait until every vehicle hovers at the target."""

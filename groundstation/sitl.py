@@ -85,12 +85,24 @@ def agent_argv(mission_path: Path, layout: SitlLayout, vehicle_id: int, extra: t
             "--log", str(layout.agents_dir), "--staging", str(layout.staging_dir(vehicle_id)), *extra]
 
 
+def start_agents(supervisor: ProcessSupervisor, mission_path: Path, mission: Mission, layout: SitlLayout, *,
+                 agent_extra: dict[int, tuple[str, ...]] | None = None) -> None:
+    """Start every agent under ``supervisor`` (they wait for the simulator's first frame)."""
+    for vid in mission.team.ids:
+        extra = (agent_extra or {}).get(vid, ())
+        supervisor.start(f"agent-{vid}", agent_argv(mission_path, layout, vid, extra))
+
+
+def start_simulator(supervisor: ProcessSupervisor, mission_path: Path, mission: Mission, layout: SitlLayout, *,
+                    realtime: bool = False, duration_s: float | None = None) -> None:
+    """Start ``simlink`` under ``supervisor``."""
+    supervisor.start("simlink", simlink_argv(mission_path, layout, realtime=realtime,
+                                             duration_s=duration_s or mission.sim.duration_s))
+
+
 def start_team(supervisor: ProcessSupervisor, mission_path: Path, mission: Mission, layout: SitlLayout, *,
                realtime: bool = False, duration_s: float | None = None,
                agent_extra: dict[int, tuple[str, ...]] | None = None) -> None:
     """Start the simulator and every agent under ``supervisor``."""
-    supervisor.start("simlink", simlink_argv(mission_path, layout, realtime=realtime,
-                                             duration_s=duration_s or mission.sim.duration_s))
-    for vid in mission.team.ids:
-        extra = (agent_extra or {}).get(vid, ())
-        supervisor.start(f"agent-{vid}", agent_argv(mission_path, layout, vid, extra))
+    start_simulator(supervisor, mission_path, mission, layout, realtime=realtime, duration_s=duration_s)
+    start_agents(supervisor, mission_path, mission, layout, agent_extra=agent_extra)

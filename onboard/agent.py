@@ -228,6 +228,12 @@ class Agent:
         yaw = to_euler_zyx(self.meas.quaternion)[2]
         return self.phases.takeoff(self.now, self.meas.position_ned, yaw, altitude_m)
 
+    def schedule_takeoff(self, start_time_s: float, altitude_m: float) -> CommandResult:
+        """Arm and take off at vehicle time ``start_time_s`` (accepted before the simulator runs, too)."""
+        if not math.isfinite(altitude_m) or altitude_m <= 0.0:
+            altitude_m = self.params.get("MIS_TAKEOFF_ALT")
+        return self.phases.schedule_takeoff(self.now, start_time_s, altitude_m)
+
     def land(self) -> CommandResult:
         """Land where the vehicle is."""
         return self.phases.land(self.now, "commanded")
@@ -288,7 +294,11 @@ class Agent:
             self.health_status = self.health.assess(self.now, est, neighbours)
             self._last_ff = self.observer.feedforward()
         gcs_alive = self.server.gcs_heartbeat_age_s() < self.failsafe.gcs_loss_timeout_s
-        self.phases.tick(self.now, meas.position_ned, gcs_alive=gcs_alive, observer_ok=self.health_status.converged)
+        was_idle = self.phases.phase == Phase.IDLE
+        self.phases.tick(self.now, meas.position_ned, gcs_alive=gcs_alive, observer_ok=self.health_status.converged,
+                         measured_yaw=to_euler_zyx(meas.quaternion)[2])
+        if was_idle and self.phases.phase != Phase.IDLE:  # armed by a scheduled take-off
+            self.controller.reset(meas)
         for text in self.phases.events:
             self.server.statustext(text)
         self.phases.events.clear()

@@ -10,6 +10,8 @@ its own :class:`onboard.gcs_server.AgentPort`.
 
 from __future__ import annotations
 
+import math
+
 import time
 from collections.abc import Callable
 
@@ -43,6 +45,7 @@ class KinematicAgent:
         self._position = np.array(member.initial_position_m, dtype=float)
         self._velocity = np.zeros(3)
         self._yaw = float(member.initial_yaw_rad)
+        self._default_altitude_m = mission.takeoff.altitude_m
 
     def now(self) -> float:
         """Vehicle time (s)."""
@@ -102,3 +105,9 @@ class KinematicAgent:
     def start(self, phase: str, start_time_s: float, follower_duration_s: float) -> CommandResult:
         """Schedule a phase."""
         return self.machine.start(phase, start_time_s, self.now(), follower_duration_s)
+
+    def schedule_takeoff(self, start_time_s: float, altitude_m: float) -> CommandResult:
+        """Arm and take off at a vehicle time."""
+        if not math.isfinite(altitude_m) or altitude_m <= 0.0:
+            altitude_m = self._default_altitude_m
+        return self.machine.schedule_takeoff(self.now(), start_time_s, altitude_m)

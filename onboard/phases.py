@@ -102,6 +102,9 @@ class CommandResult:
     """Why it was refused (or a note when accepted)."""
 
 
+ARM_LEAD_S = 0.5
+"""A scheduled take-off arms this long (s) before the climb, so the rotors idle first."""
+
 _AIRBORNE = (Phase.TAKEOFF, Phase.HOVER, Phase.FORMATION, Phase.MISSION, Phase.HOVER_TARGET, Phase.LANDING)
 
 
@@ -155,6 +158,7 @@ class PhaseMachine:
         self._hold: ReferenceSample | None = None
         self._staged: dict[str, TrajectoryFile] = {}
         self._pending: dict[str, tuple[float, float]] = {}  # phase -> (start time, follower duration)
+        self._scheduled_takeoff: tuple[float, float] | None = None  # (vehicle time, altitude)
         self._mission_end_s = np.inf
         self._last_ref: ReferenceSample | None = None
         self._touchdown_s: float | None = None
@@ -176,7 +180,7 @@ class PhaseMachine:
         """Disarm; in flight only with ``force`` (a kill switch)."""
         if self.phase in _AIRBORNE and not force:
             return CommandResult(False, f"refusing to disarm in flight (phase {self.phase.name}); land first")
-        self._profile, self._pending = None, {}
+        self._profile, self._pending, self._scheduled_takeoff = None, {}, None
         return self._enter(Phase.IDLE, now)
 
     def takeoff(self, now: float, position: np.ndarray, yaw: float, altitude_m: float) -> CommandResult:
@@ -189,6 +193,17 @@ class PhaseMachine:
         p1 = np.array([p0[0], p0[1], -altitude_m])
         self._profile = rest_to_rest(now, self.climb_time_s, p0, p1, yaw, yaw)
         return self._enter(Phase.TAKEOFF, now)
+
+    def schedule_takeoff(self, now: float, start_time_s: float, altitude_m: float) -> CommandResult:
+        """Arm and take off at vehicle time ``start_time_s`` (a synchronised start of the team)."""
+        if self.phase not in (Phase.IDLE, Phase.ARMED):
+            return CommandResult(False, f"a scheduled take-off needs the vehicle on the ground, not {self.phase.name}")
+        if start_time_s < now:
+            return CommandResult(False, f"take-off time {start_time_s:.3f} s is in the past (now {now:.3f} s)")
+        if not altitude_m > 0.2:
+            return CommandResult(False, f"take-off altitude {altitude_m} m is too low")
+        self._scheduled_takeoff = (float(start_time_s), float(altitude_m))
+        return CommandResult(True, f"take-off to {altitude_m:g} m at t = {start_time_s:.3f} s")
 
     def land(self, now: float, reason: str = "") -> CommandResult:
         """Descend where the vehicle is and disarm on the ground."""
@@ -237,7 +252,9 @@ class PhaseMachine:
             return CommandResult(False, f"unknown phase {phase!r}")
         if start_time_s < now:
             return CommandResult(False, f"start time {start_time_s:.3f} s is in the past (now {now:.3f} s)")
-        if self.phase not in (Phase.TAKEOFF, Phase.HOVER, Phase.FORMATION):
+        grounded_but_scheduled = (self._scheduled_takeoff is not None and self.phase in (Phase.IDLE, Phase.ARMED)
+                                  and start_time_s >= self._scheduled_takeoff[0] + self.climb_time_s)
+        if self.phase not in (Phase.TAKEOFF, Phase.HOVER, Phase.FORMATION) and not grounded_but_scheduled:
             return CommandResult(False, f"cannot schedule the {phase} phase in phase {self.phase.name}")
         needs_file = phase == "formation" or self.is_leader
         if needs_file and phase not in self._staged:
@@ -248,9 +265,19 @@ class PhaseMachine:
         return CommandResult(True, f"{phase} phase at t = {start_time_s:.3f} s")
 
     # -- per period ------------------------------------------------------------
-    def tick(self, now: float, measured_position: np.ndarray, *, gcs_alive: bool, observer_ok: bool) -> None:
+    def tick(self, now: float, measured_position: np.ndarray, *, gcs_alive: bool, observer_ok: bool,
+             measured_yaw: float = 0.0) -> None:
         """Advance transitions and failsafes to time ``now``; new messages go to :attr:`events`."""
         pos = np.asarray(measured_position, dtype=float)
+        if self._scheduled_takeoff is not None:
+            t0, altitude = self._scheduled_takeoff
+            if self.phase == Phase.IDLE and now >= t0 - ARM_LEAD_S:
+                self.arm(now)  # rotors spin up to idle before the climb
+            if now >= t0:
+                self._scheduled_takeoff = None
+                result = self.takeoff(now, pos, measured_yaw, altitude)
+                if not result.accepted:
+                    self.events.append(f"scheduled take-off failed: {result.reason}")
         for phase, (t0, dur) in sorted(self._pending.items(), key=lambda kv: kv[1][0]):
             if now >= t0:
                 del self._pending[phase]

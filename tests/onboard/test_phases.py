@@ -118,3 +118,24 @@ def test_polynomial_start_offset_respected() -> None:
     m.start("formation", t + 1.0, t)
     m.tick(t + 1.0, np.zeros(3), gcs_alive=True, observer_ok=True)
     assert m._profile is not None and m._profile.start_time_s == pytest.approx(t + 1.5)
+
+
+def test_scheduled_takeoff_then_phases_from_the_ground() -> None:
+    m = PhaseMachine(1, True, np.zeros(4), climb_time_s=4.0)
+    assert not m.start("formation", 3.0, 0.0).accepted  # nothing scheduled, on the ground
+    assert not m.schedule_takeoff(5.0, 1.0, 4.0).accepted  # in the past
+    assert m.schedule_takeoff(0.0, 1.0, 4.0).accepted
+    m.stage(_traj(1, "formation", np.array([0, 0, -4.0]), np.array([6, 0, -4.0]), 5.0))
+    assert not m.start("formation", 4.0, 0.0).accepted  # before the climb is over
+    assert m.start("formation", 6.0, 0.0).accepted
+    m.tick(0.4, np.zeros(3), gcs_alive=True, observer_ok=True)
+    assert m.phase == Phase.IDLE and m.drive() == Drive.OFF
+    m.tick(0.6, np.zeros(3), gcs_alive=True, observer_ok=True)
+    assert m.phase == Phase.ARMED and m.drive() == Drive.IDLE
+    m.tick(1.0, np.array([0.0, 0.0, 0.0]), gcs_alive=True, observer_ok=True, measured_yaw=0.2)
+    assert m.phase == Phase.TAKEOFF
+    assert m.reference(1.0).yaw[0] == pytest.approx(0.2)
+    m.tick(5.0, np.array([0.0, 0.0, -4.0]), gcs_alive=True, observer_ok=True)
+    assert m.phase == Phase.HOVER
+    m.tick(6.0, np.array([0.0, 0.0, -4.0]), gcs_alive=True, observer_ok=True)
+    assert m.phase == Phase.FORMATION
