@@ -21,6 +21,7 @@ from ffcommon.mission import Mission, load_mission
 from groundstation.errors import CommandRejected, LinkError
 from groundstation.keys import gcs_signing_key
 from groundstation.mavclient import VehicleLink
+from onboard.params import standard_parameters
 from onboard.phases import Phase
 from tests.gcslink_support import ServerProcess, make_mission, trajectory_bytes, wait_until
 
@@ -219,3 +220,40 @@ def test_follower_and_leader_commands(tmp_path: Path) -> None:
         _upload_and_start(follower, form, dt=1.0)
         assert wait_until(lambda: follower.telemetry.phase == Phase.FORMATION, 3.0, follower.pump)
         assert math.isfinite(follower.telemetry.position_m[2])
+
+
+@pytest.mark.slow
+def test_mavproxy_sees_telemetry_arms_and_fetches_parameters(tmp_path: Path) -> None:
+    """MAVProxy (another independent MAVLink implementation) against an unsigned agent."""
+    import shutil
+    import signal
+    import time
+
+    mavproxy = shutil.which("mavproxy.py")
+    assert mavproxy is not None, "mavproxy is a test dependency (pip install -e '.[test]')"
+    mission_path = make_mission(tmp_path, 23340, signing=False)
+    n_params = len(standard_parameters(load_mission(mission_path), 1))
+    out_path = tmp_path / "mavproxy.out"
+    with ServerProcess(mission_path, 1, tmp_path / "stg"), open(out_path, "w") as out:
+        proc = subprocess.Popen([sys.executable, mavproxy, "--master=udpout:127.0.0.1:23341", "--source-system=255",
+                                 "--non-interactive", f"--logfile={tmp_path / 'mp.tlog'}",
+                                 f"--state-basedir={tmp_path}", "--cmd=arm throttle; param fetch"],
+                                stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, cwd=tmp_path)
+        try:
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline and f"Received {n_params} parameters" not in out_path.read_text():
+                time.sleep(0.2)
+        finally:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+    text = out_path.read_text()
+    assert "COMPONENT_ARM_DISARM: ACCEPTED" in text and "phase IDLE -> ARMED" in text
+    assert f"Received {n_params} parameters" in text
+    dump = subprocess.run([sys.executable, shutil.which("mavlogdump.py") or "mavlogdump.py", "--types",
+                           "LOCAL_POSITION_NED,ATTITUDE_QUATERNION", str(tmp_path / "mp.tlog")],
+                          capture_output=True, text=True, timeout=60)
+    assert dump.stdout.count("LOCAL_POSITION_NED") > 5 and dump.stdout.count("ATTITUDE_QUATERNION") > 5
