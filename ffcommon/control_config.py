@@ -31,6 +31,9 @@ class IndiGains:
     """Cut-off of the second-order Butterworth filters on IMU and rotor speeds (Hz)."""
     feedforward: bool
     """Jerk/snap feed-forward (Ω_ref, Ω̇_ref) on; false is the ablation."""
+    max_feedback_acceleration_m_s2: float = float("inf")
+    """Bound on ‖K_x e_p + K_v e_v + K_a e_a‖ (m/s²): keeps the commanded tilt within what the attitude loop
+    can follow after a large error (a step disturbance), so the position loop does not wind up."""
     motor_speed_gain: float = 0.0
     """k_ω: proportional rotor-speed feedback on the measured rotor speeds (dimensionless);
     ``ω_cmd = ω_d + k_ω (ω_d − ω)`` shortens the first-order motor's time constant to τ_m/(1 + k_ω)
@@ -51,6 +54,8 @@ class SmcGains:
     """Attitude gain of the inner loop (1/s²)."""
     k_omega: np.ndarray
     """Body-rate gain of the inner loop (1/s)."""
+    filter_cutoff_hz: float = 30.0
+    """Cut-off of the Butterworth filters on IMU and rotor speeds (Hz), as INDI's."""
 
 
 @dataclass(frozen=True)
@@ -74,23 +79,25 @@ def parse_controller(t: TableReader) -> ControllerConfig:
     kind = t.str("kind", "indi", choices=("indi", "smc"))
     it = t.table_reader("indi", required=False)
     indi = IndiGains(
-        k_x=_diag(it, "k_x", [18.0, 18.0, 13.5]),
-        k_v=_diag(it, "k_v", [7.8, 7.8, 5.9]),
+        k_x=_diag(it, "k_x", [36.0, 36.0, 27.0]),
+        k_v=_diag(it, "k_v", [11.7, 11.7, 8.85]),
         k_a=_diag(it, "k_a", [0.5, 0.5, 0.3]),
-        k_xi=_diag(it, "k_xi", [175.0, 175.0, 82.0]),
-        k_omega=_diag(it, "k_omega", [19.0, 19.5, 19.2]),
+        k_xi=_diag(it, "k_xi", [262.0, 262.0, 200.0]),
+        k_omega=_diag(it, "k_omega", [25.0, 25.0, 30.0]),
         filter_cutoff_hz=it.float("filter_cutoff_hz", 30.0, positive=True),
         feedforward=it.bool("feedforward", True),
-        motor_speed_gain=it.float("motor_speed_gain", 0.0, minimum=0.0, maximum=20.0),
+        max_feedback_acceleration_m_s2=it.float("max_feedback_acceleration_m_s2", 4.0, positive=True),
+        motor_speed_gain=it.float("motor_speed_gain", 3.0, minimum=0.0, maximum=20.0),
     )
     it.finish()
     st = t.table_reader("smc", required=False)
     smc = SmcGains(
-        surface=st.vector("surface", 3, [27.0, 27.0, 9.0], minimum=0.0),
-        switching_gain=_diag(st, "switching_gain", [5.0, 5.0, 5.0]),
+        surface=st.vector("surface", 3, [512.0, 192.0, 24.0], minimum=0.0),
+        switching_gain=_diag(st, "switching_gain", [30.0, 30.0, 30.0]),
         boundary_layer=st.float("boundary_layer", 0.5, positive=True),
         k_xi=_diag(st, "k_xi", [175.0, 175.0, 82.0]),
         k_omega=_diag(st, "k_omega", [19.0, 19.5, 19.2]),
+        filter_cutoff_hz=st.float("filter_cutoff_hz", 30.0, positive=True),
     )
     st.finish()
     t.finish()

@@ -56,8 +56,8 @@ THRUST_HEADROOM: float = 0.95
 MIN_THRUST_FRACTION: float = 0.05
 """Smallest collective thrust (fraction of the maximum) the outer loop asks for, to keep attitude authority."""
 
-NEWTON_ITERATIONS: int = 3
-"""Newton iterations of the motor-model inversion (converges to ~1e-10 rad/s in 3 from ω_f)."""
+NEWTON_ITERATIONS: int = 5
+"""Newton iterations of the motor-model inversion from the measured rotor speeds (quadratic convergence)."""
 
 # indices in the diagnostics vector
 _D_THRUST = 0
@@ -65,7 +65,8 @@ _D_SAT = 1
 _D_TILT = 2
 _D_FLAGS = 3
 _D_YAW_SCALE = 4
-_N_DIAG = 5
+_D_NU = 5
+_N_DIAG = 9
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,8 @@ class IndiDiagnostics:
     """Singularity bits of the feed-forward (see :mod:`onboard.flatness`)."""
     rotor_speed_command_rad_s: np.ndarray
     """ω_c (rad/s), rotors 1..4."""
+    commanded_wrench: np.ndarray
+    """[μx, μy, μz, T] the inversion was asked for, before saturation (N·m, FRD; N)."""
 
 
 @njit(cache=True)
@@ -121,6 +124,33 @@ def _rodrigues(axis: np.ndarray, s: float, c: float) -> np.ndarray:
     r[2, 1] = z * y * v + x * s
     r[2, 2] = c + z * z * v
     return r
+
+
+@njit(cache=True)
+def predict_pose(rotation: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc_frd: np.ndarray, gyro: np.ndarray,
+                 latency: float) -> tuple:
+    """Bring a pose that is ``latency`` seconds old up to now with the (undelayed) IMU.
+
+    ``R ← R exp([Ω δ]×)``, ``v ← v + a δ``, ``p ← p + v δ + ½ a δ²`` with
+    ``a = R f + g i_z`` from the specific force f; the mocap/estimator pose
+    latency of the mission (one control period here) would otherwise show up
+    as a position lag of v·δ (3 cm at 7 m/s for 4 ms).
+    """
+    wx, wy, wz = gyro[0] * latency, gyro[1] * latency, gyro[2] * latency
+    ang = np.sqrt(wx * wx + wy * wy + wz * wz)
+    if ang > 1e-12:
+        dr = _rodrigues(np.array([wx / ang, wy / ang, wz / ang]), np.sin(ang), np.cos(ang))
+        rot = rotation @ dr
+    else:
+        rot = rotation.copy()
+    a = rotation @ acc_frd
+    a[2] += GRAVITY_M_S2
+    p = np.empty(3)
+    v = np.empty(3)
+    for i in range(3):
+        p[i] = pos[i] + vel[i] * latency + 0.5 * a[i] * latency * latency
+        v[i] = vel[i] + a[i] * latency
+    return rot, p, v
 
 
 @njit(cache=True)
@@ -167,83 +197,123 @@ def attitude_error(rotation: np.ndarray, bz_c: np.ndarray, bx_d: np.ndarray) -> 
 
 
 @njit(cache=True)
-def allocate(nu: np.ndarray, omega_f: np.ndarray, g1: np.ndarray, g1inv: np.ndarray, g2: np.ndarray,
+def _solve4(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with a x = b for a 4×4 system (Gaussian elimination, partial pivoting); a and b are copied."""
+    m = a.copy()
+    x = b.copy()
+    for k in range(4):
+        p = k
+        for r in range(k + 1, 4):
+            if abs(m[r, k]) > abs(m[p, k]):
+                p = r
+        if p != k:
+            for c in range(4):
+                m[k, c], m[p, c] = m[p, c], m[k, c]
+            x[k], x[p] = x[p], x[k]
+        for r in range(k + 1, 4):
+            f = m[r, k] / m[k, k]
+            for c in range(k, 4):
+                m[r, c] -= f * m[k, c]
+            x[r] -= f * x[k]
+    for k in range(3, -1, -1):
+        acc = x[k]
+        for c in range(k + 1, 4):
+            acc -= m[k, c] * x[c]
+        x[k] = acc / m[k, k]
+    return x
+
+
+@njit(cache=True)
+def invert_motor_model(nu: np.ndarray, omega_now: np.ndarray, g1: np.ndarray, g2: np.ndarray,
+                       tau_m: float) -> np.ndarray:
+    """Newton solution ω of ``G1 ω² + G2 (ω − ω_now)/τ_m = ν`` (no limits).
+
+    Started from ``omega_now`` or from the G1-only solution, whichever has
+    the smaller residual.
+    """
+    w = omega_now.copy()
+    f = g1 @ (w * w) - nu
+    w1 = np.sqrt(np.maximum(np.linalg.solve(g1, nu), 1.0))
+    f1 = g1 @ (w1 * w1) + g2 @ (w1 - omega_now) / tau_m - nu
+    if np.abs(f1).sum() < np.abs(f).sum():
+        w = w1
+    jac = np.empty((4, 4))
+    for _ in range(NEWTON_ITERATIONS):
+        f = g1 @ (w * w) + g2 @ (w - omega_now) / tau_m - nu
+        for r in range(4):
+            for c in range(4):
+                jac[r, c] = 2.0 * g1[r, c] * w[c] + g2[r, c] / tau_m
+        w = w - _solve4(jac, f)
+    return w
+
+
+@njit(cache=True)
+def _inside(w: np.ndarray, wmin: float, wmax: float) -> bool:
+    for i in range(4):
+        if not (wmin <= w[i] <= wmax):
+            return False
+    return True
+
+
+@njit(cache=True)
+def allocate(nu: np.ndarray, omega_now: np.ndarray, g1: np.ndarray, g1inv: np.ndarray, g2: np.ndarray,
              tau_m: float, wmin: float, wmax: float, out: np.ndarray) -> tuple:
-    """Rotor speeds for the wrench ``nu = [μx, μy, μz, T]`` with yaw-first saturation and Newton inversion.
+    """Rotor speeds for the wrench ``nu = [μx, μy, μz, T]``: motor-model inversion with yaw-first saturation.
+
+    1. Newton on ``G1 ω² + G2 (ω − ω_now)/τ_m = ν`` (:func:`invert_motor_model`).
+    2. If a rotor leaves ``[ω_min, ω_max]``: the largest fraction λ of the
+       yaw moment that fits (bisection on the Newton solution, so the G2
+       yaw authority is counted).
+    3. If even λ = 0 does not fit: the collective thrust of the G1 solution
+       without yaw is kept (clipped to the rotors' range) and the roll/pitch
+       spread about it is scaled down until every rotor fits.
 
     Returns
     -------
     saturated, yaw_scale
-        Whether a limit was active, and the fraction of the yaw moment kept.
+        Whether a limit was active, and the fraction λ of the yaw moment kept.
     """
+    w = invert_motor_model(nu, omega_now, g1, g2, tau_m)
+    if _inside(w, wmin, wmax):
+        for i in range(4):
+            out[i] = w[i]
+        return False, 1.0
+    trial = nu.copy()
+    trial[2] = 0.0
+    w0 = invert_motor_model(trial, omega_now, g1, g2, tau_m)
+    if _inside(w0, wmin, wmax):
+        lo_l, hi_l = 0.0, 1.0
+        best = w0
+        for _ in range(10):
+            mid = 0.5 * (lo_l + hi_l)
+            trial[2] = mid * nu[2]
+            wm = invert_motor_model(trial, omega_now, g1, g2, tau_m)
+            if _inside(wm, wmin, wmax):
+                lo_l = mid
+                best = wm
+            else:
+                hi_l = mid
+        for i in range(4):
+            out[i] = best[i]
+        return True, lo_l
+    # no yaw at all and still outside: keep the collective thrust (clipped to what the rotors can give) and
+    # scale the roll/pitch spread about it until every rotor fits
     lo = wmin * wmin
     hi = wmax * wmax
-    saturated = False
-    yaw_scale = 1.0
-    w2 = g1inv @ nu
-    ok = True
+    w2 = g1inv @ trial
+    mean = 0.25 * (w2[0] + w2[1] + w2[2] + w2[3])
+    mean = min(max(mean, lo), hi)
+    k = 1.0
     for i in range(4):
-        if w2[i] < lo or w2[i] > hi:
-            ok = False
-    nu_s = nu.copy()
-    if not ok:
-        saturated = True
-        # w2(λ) = w_base + λ μz col_z: largest λ in [0, 1] keeping every rotor inside
-        col = g1inv[:, 2] * nu[2]
-        base = w2 - col
-        lam = 1.0
-        for i in range(4):
-            if col[i] > 0.0:
-                if base[i] + col[i] > hi:
-                    lam = min(lam, max(0.0, (hi - base[i]) / col[i]))
-                if base[i] < lo:
-                    lam = 0.0
-            elif col[i] < 0.0:
-                if base[i] + col[i] < lo:
-                    lam = min(lam, max(0.0, (lo - base[i]) / col[i]))
-                if base[i] > hi:
-                    lam = 0.0
-        yaw_scale = lam
-        w2 = base + lam * col
-        nu_s[2] = nu[2] * lam
-        wlo = w2.min()
-        whi = w2.max()
-        if wlo < lo or whi > hi:
-            if whi - wlo <= hi - lo:
-                # shift collective thrust so the spread fits
-                shift = lo - wlo if wlo < lo else hi - whi
-                w2 = w2 + shift
-            else:
-                # even at zero yaw the roll/pitch spread does not fit: shrink it around the mean
-                mean = 0.25 * (w2[0] + w2[1] + w2[2] + w2[3])
-                w2 = mean + ((hi - lo) / (whi - wlo)) * (w2 - mean)
-                shift = 0.0
-                if w2.min() < lo:
-                    shift = lo - w2.min()
-                elif w2.max() > hi:
-                    shift = hi - w2.max()
-                w2 = w2 + shift
-            nu_s = g1 @ w2
-    # Newton on G1 ω² + G2 (ω − ω_f)/τ_m = ν_s, started from the G1-only solution
-    w = np.empty(4)
+        d = w2[i] - mean
+        if d > 0.0 and mean + d > hi:
+            k = min(k, (hi - mean) / d)
+        elif d < 0.0 and mean + d < lo:
+            k = min(k, (lo - mean) / d)
     for i in range(4):
-        w[i] = np.sqrt(min(max(w2[i], lo), hi))
-    jac = np.empty((4, 4))
-    for _ in range(NEWTON_ITERATIONS):
-        f = g1 @ (w * w) + g2 @ (w - omega_f) / tau_m - nu_s
-        for r in range(4):
-            for cidx in range(4):
-                jac[r, cidx] = 2.0 * g1[r, cidx] * w[cidx] + g2[r, cidx] / tau_m
-        w = w - np.linalg.solve(jac, f)
-    for i in range(4):
-        if w[i] < wmin:
-            w[i] = wmin
-            saturated = True
-        elif w[i] > wmax:
-            w[i] = wmax
-            saturated = True
-        out[i] = w[i]
-    return saturated, yaw_scale
+        v = mean + k * (w2[i] - mean)
+        out[i] = min(max(np.sqrt(min(max(v, lo), hi)), wmin), wmax)
+    return True, 0.0
 
 
 @njit(cache=True)
@@ -251,17 +321,19 @@ def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np
                  rotor: np.ndarray, ref_p: np.ndarray, ref_yaw: np.ndarray,
                  kx: np.ndarray, kv: np.ndarray, ka: np.ndarray, kxi: np.ndarray, kom: np.ndarray,
                  feedforward: bool, mass: float, inertia: np.ndarray, g1: np.ndarray, g1inv: np.ndarray,
-                 g2: np.ndarray, tau_m: float, motor_gain: float, wmin: float, wmax: float, kf_total: float,
-                 tmax: float, tmin: float, max_tilt: float,
+                 g2: np.ndarray, tau_m: float, motor_gain: float, wmin: float, wmax: float, kf: float,
+                 tmax: float, tmin: float, max_tilt: float, latency: float, max_fb: float,
                  fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fstate: np.ndarray, fy: np.ndarray, fdy: np.ndarray,
                  u: np.ndarray, out_w: np.ndarray, diag: np.ndarray) -> None:
     rot = _quat_to_rot(quat)
+    if latency > 0.0:
+        rot, pos, vel = predict_pose(rot, pos, vel, acc_frd, gyro, latency)
     bz = rot[:, 2].copy()
     sf = rot @ acc_frd
     t_meas = 0.0
     for i in range(4):
         t_meas += rotor[i] * rotor[i]
-    t_meas *= kf_total / mass
+    t_meas *= kf / mass
     for i in range(3):
         u[i] = sf[i]
         u[3 + i] = -t_meas * bz[i]
@@ -278,10 +350,15 @@ def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np
     dw_f = fdy[9:13].copy()
 
     # outer loop and thrust-vector increment
+    a_fb = np.empty(3)
+    for i in range(3):
+        a_fb[i] = kx[i] * (ref_p[0, i] - pos[i]) + kv[i] * (ref_p[1, i] - vel[i]) + ka[i] * (ref_p[2, i] - a_f[i])
+    nfb = _norm(a_fb)
+    if nfb > max_fb:
+        a_fb *= max_fb / nfb
     a_c = np.empty(3)
     for i in range(3):
-        a_c[i] = (kx[i] * (ref_p[0, i] - pos[i]) + kv[i] * (ref_p[1, i] - vel[i])
-                  + ka[i] * (ref_p[2, i] - a_f[i]) + ref_p[2, i])
+        a_c[i] = a_fb[i] + ref_p[2, i]
     t_c = t_f + a_c - a_f
     n = _norm(t_c)
     # tilt limit: −t_c must stay within max_tilt of straight up (−i_z)
@@ -332,11 +409,13 @@ def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np
         thrust += out_w[i] * out_w[i]
         wc = out_w[i] + motor_gain * (out_w[i] - rotor[i])
         out_w[i] = min(max(wc, wmin), wmax)
-    diag[_D_THRUST] = thrust * kf_total
+    diag[_D_THRUST] = thrust * kf
     diag[_D_SAT] = 1.0 if sat else 0.0
     diag[_D_TILT] = np.arccos(min(1.0, max(-1.0, bz_c[2])))
     diag[_D_FLAGS] = flags
     diag[_D_YAW_SCALE] = yaw_scale
+    for i in range(4):
+        diag[_D_NU + i] = nu[i]
 
 
 def _check_vector(value: np.ndarray, n: int, field: str) -> np.ndarray:
@@ -357,13 +436,21 @@ class IndiController:
         Gains, filter cut-off and the feed-forward switch (mission ``[controller.indi]``).
     control_rate_hz
         Rate at which :meth:`update` is called (Hz); sets the filter design.
+    pose_latency_s
+        Age (s) of the position/velocity/attitude in each measurement
+        relative to its IMU sample (mission ``sensors.pose_latency_s``); the
+        pose is predicted forward by it with the IMU (:func:`predict_pose`).
     """
 
     name = "indi"
 
-    def __init__(self, vehicle: VehicleParams, gains: IndiGains, control_rate_hz: float) -> None:
+    def __init__(self, vehicle: VehicleParams, gains: IndiGains, control_rate_hz: float, *,
+                 pose_latency_s: float = 0.0) -> None:
         if not control_rate_hz > 0.0:
             raise ControllerInputError("control_rate_hz", f"must be > 0, got {control_rate_hz}")
+        if not (0.0 <= pose_latency_s < 1.0):
+            raise ControllerInputError("pose_latency_s", f"must be in [0, 1) s, got {pose_latency_s}")
+        self.pose_latency_s = float(pose_latency_s)
         self.vehicle = vehicle
         self.gains = gains
         self.control_rate_hz = float(control_rate_hz)
@@ -430,8 +517,8 @@ class IndiController:
                      float(self.vehicle.motor_time_constant_s), float(self.gains.motor_speed_gain),
                      float(self.vehicle.rotor_speed_min_rad_s),
                      float(self.vehicle.rotor_speed_max_rad_s), float(self.vehicle.thrust_coefficient),
-                     self._tmax, self._tmin, float(self.vehicle.max_tilt_rad),
-                     self._fa, self._fb, self._fc, self._fstate, self._fy, self._fdy, self._u,
+                     self._tmax, self._tmin, float(self.vehicle.max_tilt_rad), self.pose_latency_s,
+                     float(self.gains.max_feedback_acceleration_m_s2), self._fa, self._fb, self._fc, self._fstate, self._fy, self._fdy, self._u,
                      self._out_w, self._diag)
         return normalised_command(self._out_w, self.vehicle)
 
@@ -444,7 +531,8 @@ class IndiController:
                                thrust_fraction=float(d[_D_THRUST] / self.vehicle.max_total_thrust_n),
                                saturated=bool(d[_D_SAT] > 0.5), yaw_moment_scale=float(d[_D_YAW_SCALE]),
                                commanded_tilt_rad=float(d[_D_TILT]), flatness_flags=int(d[_D_FLAGS]),
-                               rotor_speed_command_rad_s=self._out_w.copy())
+                               rotor_speed_command_rad_s=self._out_w.copy(),
+                               commanded_wrench=d[_D_NU:_D_NU + 4].copy())
 
     @property
     def filtered_acceleration_ned(self) -> np.ndarray:
