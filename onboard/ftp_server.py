@@ -10,7 +10,9 @@ A repeated request (byte-identical to the previous one from that client,
 sequence number included: its reply was lost) gets the previous replies again
 without being executed twice, as the protocol requires. Paths are confined
 to the staging folder; files are capped in size so a client cannot fill the
-disk. When a write session ends (TerminateSession), ``on_file_written`` is
+disk. A session idle for ``SESSION_IDLE_S`` is reclaimed (never completed)
+when a new one is needed, so a GCS that died mid-upload cannot block the
+next one. When a write session ends (TerminateSession), ``on_file_written`` is
 called with the file's path; the agent decodes and stages trajectory files
 there.
 """
@@ -20,6 +22,7 @@ from __future__ import annotations
 import errno as errno_codes
 import os
 import shutil
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +32,8 @@ from ffcommon import mavftp
 from ffcommon.mavftp import FtpErrorCode, FtpMessage, Opcode
 
 MAX_SESSIONS = 4
+SESSION_IDLE_S = 10.0
+"""A session unused this long may be reclaimed when a new one is needed (its client is gone)."""
 MAX_CLIENTS = 8
 """Clients whose last reply is kept for retries."""
 MAX_FILE_BYTES = 4 * 1024 * 1024
@@ -41,7 +46,7 @@ class _Session:
     path: Path
     handle: BinaryIO
     writable: bool
-    written: bool = False
+    last_used_s: float
 
 
 @dataclass
@@ -69,9 +74,13 @@ class FtpServer:
         Staging folder; created if missing. Client paths ``/a/b`` map to ``root/a/b``.
     on_file_written
         Called with the absolute path when a write session is terminated.
+    clock
+        Monotonic clock (s) for idle sessions.
     """
 
-    def __init__(self, root: Path, on_file_written: Callable[[Path], None] | None = None) -> None:
+    def __init__(self, root: Path, on_file_written: Callable[[Path], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._clock = clock
         self.root = Path(root).resolve()
         self.root.mkdir(parents=True, exist_ok=True)
         self._on_file_written = on_file_written
@@ -111,10 +120,19 @@ class FtpServer:
             return None
         return target
 
+    def _reclaim_idle(self) -> None:
+        """Close sessions idle for SESSION_IDLE_S, without completing them."""
+        now = self._clock()
+        for sid, s in list(self._sessions.items()):
+            if now - s.last_used_s > SESSION_IDLE_S:
+                self._end_session(sid, complete=False)
+
     def _new_session(self, path: Path, handle: BinaryIO, writable: bool) -> int | None:
+        if len(self._sessions) >= MAX_SESSIONS:
+            self._reclaim_idle()
         for sid in range(MAX_SESSIONS):
             if sid not in self._sessions:
-                self._sessions[sid] = _Session(path, handle, writable)
+                self._sessions[sid] = _Session(path, handle, writable, self._clock())
                 return sid
         handle.close()
         return None
@@ -164,6 +182,7 @@ class FtpServer:
         s = self._sessions.get(req.session)
         if s is None:
             return [mavftp.nak(req, FtpErrorCode.INVALID_SESSION)]
+        s.last_used_s = self._clock()
         if req.opcode == Opcode.WRITE_FILE:
             if not s.writable:
                 return [mavftp.nak(req, FtpErrorCode.FILE_PROTECTED)]
@@ -174,7 +193,6 @@ class FtpServer:
             s.handle.seek(req.offset)
             s.handle.write(req.data)
             s.handle.flush()
-            s.written = True
             self.stats.bytes_written += len(req.data)
             return [mavftp.ack(req, size=0)]
         if s.writable:
@@ -219,6 +237,8 @@ class FtpServer:
     def _create(self, req: FtpMessage, path: Path) -> list[FtpMessage]:
         if path.is_dir() or not path.parent.is_dir():
             return [mavftp.nak(req, FtpErrorCode.FILE_NOT_FOUND)]
+        if any(s.path == path for s in self._sessions.values()):
+            self._reclaim_idle()
         if any(s.path == path for s in self._sessions.values()):
             return [mavftp.nak(req, FtpErrorCode.FILE_PROTECTED)]
         sid = self._new_session(path, open(path, "w+b"), writable=True)  # noqa: SIM115

@@ -48,7 +48,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from ffcommon import gcslink, mavftp, trajfile
 from ffcommon.errors import FormflightError, TrajectoryFileError
 from ffcommon.mavsign import LinkSigning, Verdict, split_frames
-from ffcommon.mission import load_mission
+from ffcommon.mission import Mission, load_mission
 from onboard.errors import GcsLinkError, ParamError
 from onboard.ftp_server import FtpServer
 from onboard.params import ParamTable, decode_value, encode_value, standard_parameters
@@ -619,6 +619,44 @@ class GcsServer:
                                               float(w[0]), float(w[1]), float(w[2]), [0.0, 0.0, 0.0, 0.0])
 
 
+def create_gcs_server(mission: Mission, vehicle_id: int, agent: AgentPort, *, params: ParamTable | None = None,
+                      staging_dir: Path | None = None, port: int | None = None, host: str | None = None,
+                      signed: bool | None = None) -> GcsServer:
+    """The server of vehicle ``vehicle_id`` with the mission's defaults (what the agent process calls).
+
+    Parameters
+    ----------
+    mission
+        The mission (ports, keystore, signing on/off).
+    vehicle_id
+        This vehicle's system id.
+    agent
+        The vehicle behind the server.
+    params
+        Parameter table (default :func:`onboard.params.standard_parameters`).
+    staging_dir
+        FTP root (default ``$TMP/formflight-<mission>-v<id>``).
+    port, host
+        Override the mission's ``gcs_port`` / ``team.host``.
+    signed
+        Override ``mission.security.signing``.
+
+    Raises
+    ------
+    ffcommon.errors.KeyFileError
+        Signing is on and the key is missing or unusable.
+    onboard.errors.GcsLinkError
+        The port cannot be bound or the staging folder created.
+    """
+    member = mission.team.member(vehicle_id)
+    staging = staging_dir if staging_dir is not None else (
+        Path(tempfile.gettempdir()) / f"formflight-{mission.name}-v{vehicle_id}")
+    config = ServerConfig(vehicle_id=vehicle_id, port=port or member.gcs_port, host=host or mission.team.host,
+                          staging_dir=staging)
+    table = params if params is not None else standard_parameters(mission, vehicle_id)
+    return GcsServer(config, agent, table, agent_link_signing(mission, vehicle_id, enabled=signed))
+
+
 # ----------------------------------------------------------------------------------------------
 # Standalone runner
 # ----------------------------------------------------------------------------------------------
@@ -651,24 +689,24 @@ def main(mission_path: str, vehicle_id: int, port: int | None, host: str | None,
 
     try:
         mission = load_mission(mission_path)
-        member = mission.team.member(vehicle_id)
+        mission.team.member(vehicle_id)
     except KeyError:
         click.echo(f"error: {mission_path}: no vehicle {vehicle_id} in team.vehicle", err=True)
         sys.exit(2)
     except FormflightError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
-    staging_dir = Path(staging) if staging else Path(tempfile.gettempdir()) / f"formflight-{mission.name}-v{vehicle_id}"
     agent = KinematicAgent(mission, vehicle_id)
     params = standard_parameters(mission, vehicle_id)
-    config = ServerConfig(vehicle_id=vehicle_id, port=port or member.gcs_port, host=host or mission.team.host,
-                          staging_dir=staging_dir)
     try:
-        signing = agent_link_signing(mission, vehicle_id, enabled=False if no_signing else None)
-        server = GcsServer(config, agent, params, signing)
+        server = create_gcs_server(mission, vehicle_id, agent, params=params,
+                                   staging_dir=Path(staging) if staging else None, port=port, host=host,
+                                   signed=False if no_signing else None)
     except FormflightError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
+    signing = server.signing
+    staging_dir = server.ftp.root
     stopping = [False]
 
     def stop_handler(signum: int, frame: object) -> None:

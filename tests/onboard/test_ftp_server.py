@@ -186,3 +186,21 @@ def test_session_and_size_limits(client: Client) -> None:
     assert big.error == FtpErrorCode.FAIL_ERRNO
     lying = client.one(Opcode.WRITE_FILE, session=0, data=b"abc", size=250)  # more than 239 data bytes exist
     assert lying.error == FtpErrorCode.INVALID_DATA_SIZE
+
+
+def test_a_dead_clients_sessions_are_reclaimed_after_idling(tmp_path: Path, written: list[Path]) -> None:
+    now = [0.0]
+    server = FtpServer(tmp_path / "root", written.append, clock=lambda: now[0])
+    (tmp_path / "root" / "traj").mkdir()
+    client = Client(server)
+    first = client.one(Opcode.CREATE_FILE, data=b"/traj/e.fftj")  # then the client dies mid-upload
+    client.one(Opcode.WRITE_FILE, session=first.session, data=b"half")
+    now[0] = 5.0
+    assert client.one(Opcode.CREATE_FILE, data=b"/traj/e.fftj").error == FtpErrorCode.FILE_PROTECTED
+    for i in range(MAX_SESSIONS - 1):
+        client.one(Opcode.CREATE_FILE, data=f"/traj/f{i}".encode())
+    assert client.one(Opcode.CREATE_FILE, data=b"/traj/g").error == FtpErrorCode.NO_SESSIONS_AVAILABLE
+    now[0] = 5.0 + 10.5  # everything idle for more than SESSION_IDLE_S
+    again = client.one(Opcode.CREATE_FILE, data=b"/traj/e.fftj")
+    assert again.opcode == Opcode.ACK
+    assert written == []  # reclaimed sessions never count as completed uploads
