@@ -4,7 +4,8 @@ Test and benchmark tooling, not the product controller (that is INDI in
 ``onboard/``). It arms, climbs from where the vehicle stands to the
 mission's take-off altitude along a quintic profile, and holds there with a
 PID on position, a geometric PD on attitude and the inverse of the mixer
-G1. It runs as its own OS process (``python -m simlink.hover_responder``),
+G1 (when a rotor would leave its range, all four shift together: the
+moments are kept and the thrust gives way). It runs as its own OS process (``python -m simlink.hover_responder``),
 answers every HIL_SENSOR with one HIL_ACTUATOR_CONTROLS carrying the same
 ``time_usec``, and exits when the simulator goes quiet.
 
@@ -55,6 +56,11 @@ class HoverGains:
     """Natural frequency of the attitude loop (rad/s)."""
     attitude_damping: float = 0.8
     """Damping ratio of the attitude loop."""
+    yaw_natural_rad_s: float = 6.0
+    """Natural frequency of the yaw loop (rad/s); low, because the yaw moment k_m ω² is small and noise
+    through a stiff yaw loop would saturate the motors."""
+    yaw_moment_limit_nm: float = 0.1
+    """Bound of the commanded yaw moment (N·m), so yaw never takes the thrust and roll/pitch authority."""
     max_tilt_rad: float = 0.5
     """Largest commanded tilt (rad)."""
 
@@ -110,6 +116,7 @@ class HoverController:
             np.asarray(vehicle.inertia_kg_m2, dtype=float),
             [vehicle.rotor_speed_min_rad_s, vehicle.rotor_speed_max_rad_s, GRAVITY_M_S2],
             np.linalg.inv(allocation_matrix(vehicle)).reshape(-1),
+            [g.yaw_natural_rad_s, g.yaw_moment_limit_nm],
         ])
         self._memory = np.array([0.0, 0.0, 0.0, np.nan])
         # compile (or load from numba's cache) now, not on the first period
@@ -197,17 +204,25 @@ def _hover_law(t, pos, vel, q, rates, memory, p):  # pragma: no cover - compiled
     wn, zeta = p[12], p[13]
     wrench = np.empty(4)
     er = (0.5 * (m[2, 1] - m[1, 2]), 0.5 * (m[0, 2] - m[2, 0]), 0.5 * (m[1, 0] - m[0, 1]))
-    for k in range(3):
+    for k in range(2):
         wrench[k] = p[16 + k] * (-wn * wn * er[k] - 2.0 * zeta * wn * rates[k])
+    wy, ylim = p[38], p[39]
+    wrench[2] = min(max(p[18] * (-wy * wy * er[2] - 2.0 * zeta * wy * rates[2]), -ylim), ylim)
     wrench[3] = thrust
     wmin, wmax = p[19], p[20]
+    lo2, hi2 = wmin * wmin, wmax * wmax
+    w2 = np.zeros(4)
+    for i in range(4):
+        for j in range(4):
+            w2[i] += p[22 + 4 * i + j] * wrench[j]
+    # keep the moments, give up thrust: a common shift of ω² changes only T on a quad-X
+    if w2.min() < lo2:
+        w2 += lo2 - w2.min()
+    if w2.max() > hi2:
+        w2 -= w2.max() - hi2
     u = np.empty(4)
     for i in range(4):
-        w2 = 0.0
-        for j in range(4):
-            w2 += p[22 + 4 * i + j] * wrench[j]
-        w2 = min(max(w2, wmin * wmin), wmax * wmax)
-        u[i] = (math.sqrt(w2) - wmin) / (wmax - wmin)
+        u[i] = (math.sqrt(min(max(w2[i], lo2), hi2)) - wmin) / (wmax - wmin)
     return u[0], u[1], u[2], u[3]
 
 
@@ -263,6 +278,7 @@ def run(host: str, port: int, vehicle_id: int, controller: HoverController, *, s
                                                  0, 0, 3)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.connect((host, port))
+    silent_after_us = None if silent_after_s is None else int(round(silent_after_s * 1e6))
     sent = 0
     # CPU is measured from the _WARM_UP-th command on: start-up effects stay out
     cpu0 = wall0 = 0.0
@@ -295,7 +311,7 @@ def run(host: str, port: int, vehicle_id: int, controller: HoverController, *, s
             sample = dec.decode(data)
             if sample is not None:
                 time_us = int(sample[0])
-                if silent_after_s is None or time_us * 1e-6 < silent_after_s:
+                if silent_after_us is None or time_us < silent_after_us:
                     u = controller.command_from_sample(sample)
                     try:
                         sock.send(act.encode(time_us, u, armed=True))

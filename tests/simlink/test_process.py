@@ -149,7 +149,7 @@ def test_a_silent_vehicle_is_declared_lost_and_the_others_go_on(tmp_path: Path) 
     gt = load_groundtruth(tmp_path / "log")
     lost = [e for e in gt.events if e["type"] == "lost"]
     assert [e["vehicle_id"] for e in lost] == [3]
-    assert lost[0]["time_s"] == pytest.approx(1.0, abs=0.0041)
+    assert lost[0]["time_s"] == pytest.approx(1.0)
     assert gt.summary["lost_vehicles"] == [3]
     assert len(gt.time_s) == int(duration / 0.004) + 1
     # vehicle 3 is held at its last command from t = 1 s on; the others keep being controlled
