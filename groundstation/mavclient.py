@@ -30,6 +30,7 @@ import secrets
 import select
 import socket
 import struct
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -140,11 +141,15 @@ class VehicleLink:
         Re-sends of one request before giving up.
     clock
         Monotonic clock (s).
+    background_heartbeat
+        Also send the 1 Hz GCS heartbeat from a daemon thread, so the agent's
+        GCS-loss failsafe does not fire while the caller is busy with other
+        vehicles (receiving still happens only in the caller's thread).
     """
 
     def __init__(self, vehicle_id: int, host: str, port: int, *, key: bytes | None = None,
                  tlog: Path | None = None, request_timeout_s: float = 0.25, retries: int = 10,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, background_heartbeat: bool = False) -> None:
         self.vehicle_id = vehicle_id
         self.remote = (host, port)
         self.request_timeout_s = request_timeout_s
@@ -171,14 +176,34 @@ class VehicleLink:
         """Vehicle time minus local monotonic time (s), from :meth:`sync_time`."""
         self._telemetry = Telemetry(-math.inf, -1, False, 0, 0.0, np.zeros(3), np.zeros(3),
                                     np.array([1.0, 0.0, 0.0, 0.0]), 0, 0, 0)
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._beat: threading.Thread | None = None
+        if background_heartbeat:
+            self._beat = threading.Thread(target=self._beat_loop, name=f"gcs-heartbeat-{vehicle_id}", daemon=True)
+            self._beat.start()
 
     # -- lifecycle -------------------------------------------------------------------
     def close(self) -> None:
-        """Close the socket and the tlog."""
-        self._sock.close()
-        if self._tlog is not None:
-            self._tlog.close()
-            self._tlog = None
+        """Stop the heartbeat thread, close the socket and the tlog."""
+        self._stop.set()
+        if self._beat is not None:
+            self._beat.join(2.0)
+        with self._send_lock:
+            self._sock.close()
+            if self._tlog is not None:
+                self._tlog.close()
+                self._tlog = None
+
+    def _beat_loop(self) -> None:
+        while not self._stop.wait(0.1):
+            if self._clock() >= self._next_heartbeat:
+                self._heartbeat()
+
+    def _heartbeat(self) -> None:
+        self._next_heartbeat = self._clock() + HEARTBEAT_PERIOD_S
+        self._send(self._enc.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                              mavlink.MAV_STATE_ACTIVE, 3))
 
     def __enter__(self) -> "VehicleLink":
         return self
@@ -206,9 +231,7 @@ class VehicleLink:
         while True:
             now = self._clock()
             if now >= self._next_heartbeat:
-                self._next_heartbeat = now + HEARTBEAT_PERIOD_S
-                self._send(self._enc.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                      mavlink.MAV_STATE_ACTIVE, 3))
+                self._heartbeat()
             wait = max(0.0, min(deadline, self._next_heartbeat) - now)
             ready, _, _ = select.select([self._sock], [], [], wait)
             if ready:
@@ -308,14 +331,17 @@ class VehicleLink:
 
     # -- sending ---------------------------------------------------------------------
     def _send(self, msg: object) -> None:
-        self.signing.stamp(self._enc, time.time())
-        buf = msg.pack(self._enc)  # type: ignore[attr-defined]
-        self._enc.seq = (self._enc.seq + 1) % 256
-        self._log(buf)
-        try:
-            self._sock.sendto(buf, self.remote)
-        except OSError:
-            pass  # the agent is not there yet; the retry logic decides
+        with self._send_lock:  # the encoder's sequence number and signing clock are shared with the heartbeat thread
+            if self._sock.fileno() < 0:
+                return
+            self.signing.stamp(self._enc, time.time())
+            buf = msg.pack(self._enc)  # type: ignore[attr-defined]
+            self._enc.seq = (self._enc.seq + 1) % 256
+            self._log(buf)
+            try:
+                self._sock.sendto(buf, self.remote)
+            except OSError:
+                pass  # the agent is not there yet; the retry logic decides
 
     def _log(self, frame: bytes) -> None:
         if self._tlog is not None:

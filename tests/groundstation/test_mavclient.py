@@ -149,3 +149,20 @@ def test_statustext_chunks_are_reassembled(tmp_path: Path) -> None:
         assert text == ("/traj/formation.fftj rejected (vehicle): file is for vehicle 2, this is vehicle 1; "
                         "previous plan kept")
         assert link.wait_heartbeat(3.0).phase == Phase.IDLE
+
+
+def test_background_heartbeat_keeps_beating_while_the_caller_is_busy(tmp_path: Path) -> None:
+    tlog = tmp_path / "beat.tlog"
+    with VehicleLink(5, "127.0.0.1", 23498, tlog=tlog, background_heartbeat=True):
+        time.sleep(2.6)  # the caller does something else: no pump
+    data = tlog.read_bytes()
+    stamps, i = [], 0
+    while i + 8 < len(data):
+        t = int.from_bytes(data[i:i + 8], "big")
+        frames, _ = split_frames(data[i + 8:i + 8 + 300])
+        assert frames[0][7] == mavlink.MAVLINK_MSG_ID_HEARTBEAT and frames[0][5] == gcslink.GCS_SYSTEM_ID
+        stamps.append(t)
+        i += 8 + len(frames[0])
+    assert len(stamps) == 3  # t = 0, 1, 2 s
+    gaps = [(b - a) / 1e6 for a, b in zip(stamps, stamps[1:])]
+    assert all(0.9 < g < 1.3 for g in gaps), gaps
