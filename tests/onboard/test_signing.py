@@ -8,7 +8,6 @@ from __future__ import annotations
 import os
 import socket
 import stat
-import struct
 import time
 from pathlib import Path
 
