@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, required=True)
     ap.add_argument("--period", type=float, default=0.004)
     ap.add_argument("--speed", type=float, default=1.0, help="lockstep: leader pace relative to real time")
-    ap.add_argument("--step-timeout", type=float, default=0.5, help="lockstep: wait for a neighbour's step (s)")
+    ap.add_argument("--step-timeout", type=float, default=2.0, help="lockstep: wait for a neighbour's step (s)")
     ap.add_argument("--drop", type=_parse_drop, action="append", default=[],
                     help="NEIGHBOUR@TIME_S: stop listening to NEIGHBOUR from vehicle time TIME_S")
     ap.add_argument("--out", required=True, type=Path)
@@ -99,7 +99,7 @@ def _run(args: argparse.Namespace) -> int:
     max_age = 1e9 if lockstep else cfg.max_sample_age_s
     history = steps + 16 if lockstep else 256
     transport = ConsensusTransport(mission.name, team, graph, args.id, creds, clock, max_age, auth=args.auth,
-                                   history=history)
+                                   history=history, reliable=lockstep)
     source = standin_source(mission)
     times = np.full(steps + 1, np.nan)
     values = np.full((steps + 1, 18), np.nan)
@@ -163,7 +163,8 @@ def _run(args: argparse.Namespace) -> int:
                  latencies_ns=np.asarray(stats.latencies_ns, dtype=np.int64),
                  meta=json.dumps({"id": args.id, "received": stats.received, "drops": stats.drops.by_reason,
                                   "published": stats.published, "wall_s": wall, "late_ticks": late_ticks,
-                                  "clock": args.clock, "steps": steps, "connected": connected}))
+                                  "clock": args.clock, "steps": steps, "connected": connected,
+                                  "missed_steps": node.missed_steps}))
     return 0
 
 

@@ -25,7 +25,7 @@ from collections.abc import Callable
 from ffcommon.observer_config import ObserverConfig
 from ffcommon.reference import ReferenceSample
 from onboard.health import HealthMonitor, HealthStatus
-from onboard.observer import LeaderObserver
+from onboard.observer import LeaderObserver, warm_up
 from onboard.zenoh_transport import ConsensusTransport
 
 ReferenceSource = Callable[[float], ReferenceSample]
@@ -60,12 +60,15 @@ class ConsensusNode:
         if not self.is_leader and initial is None:
             raise ValueError("a follower's node needs an initial estimate")
         self.reference = reference
+        warm_up()
         self.observer = None if self.is_leader else LeaderObserver(config, initial, {j: 1.0 for j in self.neighbours})
         self.health = HealthMonitor(config, self.neighbours, self.is_leader, start_time_s)
         self.status = HealthStatus(start_time_s, self.is_leader, "leader" if self.is_leader else "isolated",
                                    (), 0.0, float("inf"))
         self._waiting = set(self.neighbours)
         self._last_published: tuple[int, ReferenceSample] | None = None
+        self.missed_steps = 0
+        """Lockstep: (step, neighbour) pairs that the step went without."""
 
     def current(self, time_s: float) -> ReferenceSample:
         """What this agent publishes at ``time_s``: the reference (leader) or the raw estimate."""
@@ -89,8 +92,9 @@ class ConsensusNode:
         delivered the step after ``timeout_s`` is skipped until it catches up.
         """
         sample = self.current(time_s)
-        self.status = self._assess(time_s, {})
-        self._publish(sequence, sample, time_s)
+        if self.is_leader:
+            self.status = self._assess(time_s, {})
+        self._publish(sequence, sample, time_s)  # a follower's flag is the verdict of the step before
         previous = self._last_published
         self._last_published = (sequence, sample)
         if self.is_leader:
@@ -112,11 +116,13 @@ class ConsensusNode:
                 self.health.heard(j, time_s)
             else:
                 self._waiting.discard(j)
+                self.missed_steps += 1
         # a neighbour skipped earlier rejoins the wait once it is at this step or the next
         for j in self.neighbours:
             last = self.transport.latest_sequence(j)
             if last is not None and sequence <= last <= sequence + 1:
                 self._waiting.add(j)
+        self.status = self._assess(time_s, got)
         self.observer.step(next_time_s, got)
         return self.status
 
@@ -133,7 +139,7 @@ class ConsensusNode:
     def _assess(self, time_s: float, samples: dict[int, ReferenceSample]) -> HealthStatus:
         if self.is_leader:
             return self.health.assess(time_s, self.reference(time_s), {})
-        return self.health.assess(time_s, self.observer.estimate, samples or self.transport.latest())
+        return self.health.assess(time_s, self.observer.estimate, samples)
 
     def feedforward(self) -> ReferenceSample:
         """What the follower's controller tracks before adding its formation offset."""

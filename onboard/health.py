@@ -3,8 +3,9 @@
 A follower is **not converged** when
 
 * it has heard no neighbour for ``neighbour_timeout_s`` (vehicle time), or
-* its position estimate differs from a live neighbour's (extrapolated to the
-  same instant) by more than ``disagreement_bound_m``.
+* its position estimate differs from a live neighbour's fresh sample (not
+  older than ``max_sample_age_s``, extrapolated to the same instant) by more
+  than ``disagreement_bound_m``.
 
 The agent turns a "not converged" verdict into a failsafe (hold/land). The
 leader is always converged: it publishes its own reference.
@@ -88,8 +89,8 @@ class HealthMonitor:
         worst = 0.0
         for j in live:
             s = neighbour_samples.get(j)
-            if s is None:
-                continue
+            if s is None or time_s - s.time_s > self.config.max_sample_age_s:
+                continue  # what the observer does not use is not held against it
             other = np.asarray(extrapolate(s, time_s).position[0], dtype=float)
             worst = max(worst, float(np.linalg.norm(own - other)))
         if worst > self.config.disagreement_bound_m:

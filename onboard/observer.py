@@ -202,6 +202,14 @@ def _chain_step(xhat: np.ndarray, pred: np.ndarray, target: np.ndarray, d: float
             err[k, a] = e
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the kernels now, not inside the first control step."""
+    xhat = np.zeros((2, 1))
+    _chain_step(xhat, xhat.copy(), xhat.copy(), 1.0, 0.004, 1.0, 1.0, 5 / 7, 7 / 5, np.zeros(1), True, xhat.copy())
+    _chain_step(xhat, xhat.copy(), xhat.copy(), 1.0, 0.004, 1.0, 1.0, 5 / 7, 7 / 5, np.zeros(1), False, xhat.copy())
+    _taylor(xhat, 0.004)
+
+
 class LeaderObserver:
     """The observer of one follower.
 

@@ -73,11 +73,15 @@ class ConsensusTransport:
         Samples kept per neighbour.
     max_latencies
         Latency samples kept.
+    reliable
+        Block instead of dropping when the link's queue is full (lockstep needs
+        every step; a free-running agent prefers fresh data to old).
     """
 
     def __init__(self, mission_name: str, team: Team, graph: CommunicationGraph, vehicle_id: int,
                  credentials: AgentCredentials | None, clock: Clock, max_age_s: float, *, auth: Auth = "mtls",
-                 host: str | None = None, history: int = 256, max_latencies: int = 200_000) -> None:
+                 host: str | None = None, history: int = 256, max_latencies: int = 200_000,
+                 reliable: bool = False) -> None:
         self.vehicle_id = vehicle_id
         self.is_leader = vehicle_id == graph.leader
         self.heard_ids = graph.neighbours_heard_by(vehicle_id)
@@ -92,6 +96,7 @@ class ConsensusTransport:
         self._max_age = max_age_s
         self._history = history
         self._max_latencies = max_latencies
+        self._congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._cond = threading.Condition()
         self._samples: dict[int, OrderedDict[int, SampleMessage]] = {j: OrderedDict() for j in self.heard_ids}
         self._health: dict[int, HealthMessage] = {}
@@ -116,7 +121,7 @@ class ConsensusTransport:
             raise ZenohSetupError(self.vehicle_id, f"cannot open session: {exc}") from None
         s = self._session
         own_sample_key = self.keys.ref if self.is_leader else self.keys.est
-        self._pub_sample = s.declare_publisher(own_sample_key, congestion_control=zenoh.CongestionControl.DROP,
+        self._pub_sample = s.declare_publisher(own_sample_key, congestion_control=self._congestion,
                                                priority=zenoh.Priority.REAL_TIME, express=True)
         self._pub_health = s.declare_publisher(self.keys.health, congestion_control=zenoh.CongestionControl.DROP,
                                                priority=zenoh.Priority.DATA_HIGH, express=True)
