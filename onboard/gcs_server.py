@@ -300,7 +300,7 @@ class GcsServer:
             except Exception:  # noqa: BLE001 — any undecodable frame is counted and dropped
                 self.stats.malformed += 1
                 continue
-            if msg is None or msg.get_type() in ("BAD_DATA", "UNKNOWN"):
+            if msg is None or msg.get_type() == "BAD_DATA" or msg.get_type().startswith("UNKNOWN"):
                 self.stats.malformed += 1
                 continue
             self.stats.frames += 1

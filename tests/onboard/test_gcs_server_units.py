@@ -270,3 +270,16 @@ def test_plan_crc_names_a_file_and_int32_roundtrips() -> None:
     for crc in (0, 1, 0x7FFFFFFF, 0x80000000, 0xFFFFFFFF):
         v = gcslink.crc_to_int32(crc)
         assert -(2**31) <= v < 2**31 and gcslink.int32_to_crc(v) == crc
+
+
+def test_junk_and_unknown_messages_are_counted_and_make_no_peer(rig: Rig) -> None:
+    frame = bytearray(rig.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, 8, 0, 0, 0, 3).pack(rig.mav))
+    frame[7:10] = (60000).to_bytes(3, "little")  # a message id no dialect defines
+    rig.peer.sendto(b"\x00\x01\x02" + bytes(frame), rig.addr)
+    for _ in range(200):
+        rig.server.poll()
+        if rig.server.stats.datagrams:
+            break
+        time.sleep(0.001)
+    assert rig.server.stats.malformed == 3 + 1 and rig.server.stats.frames == 0
+    assert rig.server.peers == []
