@@ -106,6 +106,11 @@ class FtpServer:
         self._last[client] = (req, replies)
         return replies
 
+    def is_writing(self, client_path: str) -> bool:
+        """Whether a write session is open on ``client_path``."""
+        path = self._resolve(client_path)
+        return path is not None and any(s.writable and s.path == path for s in self._sessions.values())
+
     def close(self) -> None:
         """Close every open session (no completion callbacks)."""
         for s in self._sessions.values():

@@ -393,7 +393,10 @@ class GcsServer:
         if last is not None and last[0] == key and now - last[1] <= self.config.command_repeat_window_s:
             self._send(last[2])  # the ACK was lost: same answer, no second execution
             return
-        result, reason, text = self._execute(m.command, params, extra, is_int)  # type: ignore[attr-defined]
+        try:
+            result, reason, text = self._execute(m.command, params, extra, is_int)  # type: ignore[attr-defined]
+        except Exception as exc:  # noqa: BLE001 — the agent failed while acting: say so, keep serving
+            result, reason, text = mavlink.MAV_RESULT_FAILED, 0, f"internal error: {type(exc).__name__}: {exc}"
         name = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else str(result)
         self.stats.commands[name] = self.stats.commands.get(name, 0) + 1
         if text and result != mavlink.MAV_RESULT_ACCEPTED:
@@ -479,6 +482,9 @@ class GcsServer:
         phase = codes.get(_whole(p[0]))
         if phase is None:
             return mavlink.MAV_RESULT_DENIED, 0, f"unknown phase code {p[0]}"
+        if self.ftp.is_writing(gcslink.trajectory_path(phase)):
+            return (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, 0,
+                    f"the {phase} file is being uploaded; start it once the upload has ended")
         want = gcslink.int32_to_crc(int(extra[1]))
         have = self.staged_crc.get(phase)
         rejected = self.last_rejection.get(gcslink.trajectory_path(phase))

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from ffcommon import gcslink, trajfile
+from ffcommon import gcslink, mavftp, trajfile
+from ffcommon.mavftp import Opcode
 from ffcommon.mavsign import LinkSigning
 from ffcommon.mission import load_mission
 from onboard.errors import GcsLinkError, ParamError
@@ -283,3 +284,23 @@ def test_junk_and_unknown_messages_are_counted_and_make_no_peer(rig: Rig) -> Non
         time.sleep(0.001)
     assert rig.server.stats.malformed == 3 + 1 and rig.server.stats.frames == 0
     assert rig.server.peers == []
+
+
+def test_start_during_an_upload_is_temporarily_rejected_and_agent_failures_are_failed(rig: Rig) -> None:
+    rig.send(rig.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+    open_req = mavftp.request(1, Opcode.CREATE_FILE, data=gcslink.trajectory_path("formation").encode())
+    rig.send(rig.mav.file_transfer_protocol_encode(0, 1, 1, list(open_req.encode())))
+    start = rig.mav.command_int_encode(1, 1, 1, gcslink.MAV_CMD_FF_START_TRAJECTORY, 0, 0, 1, 0, 0, 0, 5000, 7, 0)
+    rig.send(start)
+
+    def broken(*_: object) -> CommandResult:
+        raise RuntimeError("controller not ready")
+
+    rig.agent.arm = broken  # type: ignore[method-assign]
+    rig.send(rig.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    msgs = rig.received()
+    acks = [m for m in msgs if m.get_type() == "COMMAND_ACK"]
+    assert [a.result for a in acks] == [mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED]
+    texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+    joined = "".join(texts)  # long texts arrive in 50-character chunks
+    assert "being uploaded" in joined and "controller not ready" in joined
