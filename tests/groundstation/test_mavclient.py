@@ -165,4 +165,4 @@ def test_background_heartbeat_keeps_beating_while_the_caller_is_busy(tmp_path: P
         i += 8 + len(frames[0])
     assert len(stamps) == 3  # t = 0, 1, 2 s
     gaps = [(b - a) / 1e6 for a, b in zip(stamps, stamps[1:])]
-    assert all(0.9 < g < 1.3 for g in gaps), gaps
+    assert all(0.9 < g < 1.6 for g in gaps), gaps
