@@ -339,6 +339,11 @@ class SensorFrameEncoder:
                        HIL_SENSOR_FIELDS_ACCEL_GYRO, 0))
         return b"".join(parts)
 
+    def state_quaternion(self, time_us: int, m: Measurement) -> bytes:
+        """A HIL_STATE_QUATERNION frame alone (for monitors; see :meth:`encode` for the fields)."""
+        return self._state_quaternion(time_us, m.accel_frd.tolist(), m.gyro_frd.tolist(), m.position_ned.tolist(),
+                                      m.velocity_ned.tolist(), m.quaternion.tolist())
+
     def _state_quaternion(self, time_us: int, acc: list[float], gyro: list[float], pos: list[float],
                           vel: list[float], q: list[float]) -> bytes:
         lat = int(round((self._lat0 + pos[0] * self._deg_per_m_lat) * 1e7))

@@ -275,10 +275,7 @@ class _Monitor:
         if not self.enabled:
             return
         for v in self._world.vehicle_ids:
-            m = self._world.sensors(v)
-            data = self._encoders[v].encode(time_us, m, state_quaternion=True)
-            # only the HIL_STATE_QUATERNION frame: the first one of the datagram
-            self._endpoint.send_monitors(data[:12 + data[1]])
+            self._endpoint.send_monitors(self._encoders[v].state_quaternion(time_us, self._world.sensors(v)))
 
 
 def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: GroundTruthSink | None = None,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import importlib.util
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -253,6 +252,13 @@ def test_decoder_keeps_last_pose_when_a_datagram_has_only_hil_sensor() -> None:
     assert got is not None and got.time_s == pytest.approx(0.008)
     np.testing.assert_array_equal(got.position_ned, _f32(m.position_ned))
     assert dec.decode(b"") is None
+
+
+def test_state_quaternion_alone_equals_the_one_in_the_datagram() -> None:
+    m = _measurement(np.random.default_rng(8))
+    a = hilwire.SensorFrameEncoder(system_id=2).encode(4_000, m, state_quaternion=True)
+    b = hilwire.SensorFrameEncoder(system_id=2).state_quaternion(4_000, m)
+    assert _split(a)[0] == b
 
 
 def test_wrong_number_of_controls_is_rejected() -> None:
