@@ -32,6 +32,7 @@ import socket
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,6 +49,8 @@ from groundstation.errors import CommandRejected, LinkError, LinkTimeout, Upload
 PARAM_INT32 = 6
 HEARTBEAT_PERIOD_S = 1.0
 MAX_STATUSTEXTS = 200
+VEHICLE_RATE_WINDOW_S = 5.0
+"""Telemetry time stamps kept to estimate the vehicle clock's rate (local s)."""
 
 
 @dataclass(frozen=True)
@@ -173,6 +176,7 @@ class VehicleLink:
         self.frames_received = 0
         self.frames_rejected = 0
         self.time_offset_s: float | None = None
+        self._vehicle_times: deque[tuple[float, float]] = deque()
         """Vehicle time minus local monotonic time (s), from :meth:`sync_time`."""
         self._telemetry = Telemetry(-math.inf, -1, False, 0, 0.0, np.zeros(3), np.zeros(3),
                                     np.array([1.0, 0.0, 0.0, 0.0]), 0, 0, 0)
@@ -292,6 +296,9 @@ class VehicleLink:
                                       armed=bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),  # type: ignore[attr-defined]
                                       system_status=int(m.system_status))  # type: ignore[attr-defined]
         elif kind == "LOCAL_POSITION_NED":
+            self._vehicle_times.append((self._clock(), m.time_boot_ms / 1000.0))  # type: ignore[attr-defined]
+            while self._vehicle_times[-1][0] - self._vehicle_times[0][0] > VEHICLE_RATE_WINDOW_S:
+                self._vehicle_times.popleft()
             self._telemetry = replace(t, time_boot_s=m.time_boot_ms / 1000.0,  # type: ignore[attr-defined]
                                       position_m=np.array([m.x, m.y, m.z]),  # type: ignore[attr-defined]
                                       velocity_m_s=np.array([m.vx, m.vy, m.vz]))  # type: ignore[attr-defined]
@@ -465,8 +472,28 @@ class VehicleLink:
         self.time_offset_s = best[1]
         return best[1]
 
+    def vehicle_rate(self) -> float:
+        """Vehicle seconds per local second, from the telemetry clock (1.0 until 1 s of samples exist).
+
+        In lockstep SITL the simulator's clock may run faster or slower than the wall clock.
+        """
+        if len(self._vehicle_times) < 2:
+            return 1.0
+        (l0, v0), (l1, v1) = self._vehicle_times[0], self._vehicle_times[-1]
+        if l1 - l0 < 1.0 or v1 <= v0:
+            return 1.0
+        return (v1 - v0) / (l1 - l0)
+
     def vehicle_time_s(self) -> float:
-        """Current vehicle time estimate (s); needs :meth:`sync_time` first."""
+        """Current vehicle time estimate (s).
+
+        From the latest telemetry time stamp extrapolated at :meth:`vehicle_rate` while
+        telemetry is fresh (< 1 s old); otherwise from :meth:`sync_time` (run if needed).
+        """
+        now = self._clock()
+        if self._vehicle_times and now - self._vehicle_times[-1][0] < 1.0:
+            local, vehicle = self._vehicle_times[-1]
+            return vehicle + self.vehicle_rate() * (now - local)
         if self.time_offset_s is None:
             self.sync_time()
         return self._clock() + float(self.time_offset_s)  # type: ignore[arg-type]

@@ -688,8 +688,10 @@ def serve(server: GcsServer, step: Callable[[], None], period_s: float, stop: Ca
 @click.option("--host", default=None, help="Address to bind (default: the mission's team host).")
 @click.option("--staging", type=click.Path(file_okay=False), default=None, help="FTP staging folder.")
 @click.option("--no-signing", is_flag=True, help="Serve an unsigned link whatever the mission says.")
+@click.option("--time-scale", type=click.FloatRange(min=0.01, max=100.0), default=1.0, show_default=True,
+              help="Vehicle seconds per wall second (stands in for a lockstep simulator's clock).")
 def main(mission_path: str, vehicle_id: int, port: int | None, host: str | None, staging: str | None,
-         no_signing: bool) -> None:
+         no_signing: bool, time_scale: float) -> None:
     """Serve one agent's GCS link with a kinematic stand-in vehicle (perfect tracking)."""
     from onboard.kinematic_agent import KinematicAgent  # the runner's vehicle, not the flight code
 
@@ -702,7 +704,7 @@ def main(mission_path: str, vehicle_id: int, port: int | None, host: str | None,
     except FormflightError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
-    agent = KinematicAgent(mission, vehicle_id)
+    agent = KinematicAgent(mission, vehicle_id, clock=lambda: time.monotonic() * time_scale)
     params = standard_parameters(mission, vehicle_id)
     try:
         server = create_gcs_server(mission, vehicle_id, agent, params=params,

@@ -166,3 +166,24 @@ def test_background_heartbeat_keeps_beating_while_the_caller_is_busy(tmp_path: P
     assert len(stamps) == 3  # t = 0, 1, 2 s
     gaps = [(b - a) / 1e6 for a, b in zip(stamps, stamps[1:])]
     assert all(0.9 < g < 1.6 for g in gaps), gaps
+
+
+@pytest.mark.slow
+def test_vehicle_clock_running_three_times_faster_is_tracked(tmp_path: Path) -> None:
+    """Lockstep SITL may run faster than real time: start times must be computed in vehicle time."""
+    mission_path = make_mission(tmp_path, 23440, signing=False)
+    with ServerProcess(mission_path, 1, tmp_path / "stg", "--time-scale", "3"), \
+            VehicleLink(1, "127.0.0.1", 23441) as link:
+        link.wait_heartbeat(10.0)
+        link.pump(1.5)
+        assert link.vehicle_rate() == pytest.approx(3.0, rel=0.05)
+        assert link.vehicle_time_s() == pytest.approx(link.telemetry.time_boot_s, abs=0.3)
+        link.arm()
+        link.takeoff(4.0)
+        data = trajectory_bytes(1, seed=8)
+        link.upload_trajectory(data, "formation")
+        t_start = link.vehicle_time_s() + 15.0  # 15 vehicle seconds = 5 wall seconds
+        link.start_trajectory("formation", t_start, gcslink.plan_crc(data))
+        t0 = time.monotonic()
+        assert wait_until(lambda: link.telemetry.phase == Phase.FORMATION, 10.0, link.pump)
+        assert time.monotonic() - t0 == pytest.approx(5.0, abs=1.0)
