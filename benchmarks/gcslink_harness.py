@@ -9,6 +9,7 @@ import os
 import re
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -43,22 +44,23 @@ class ServerProcess:
 
     def __init__(self, mission: Path, vehicle_id: int, staging: Path, *extra: str) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self._err = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: a chatty child can never block on it
+        self.stderr = ""
         self.proc = subprocess.Popen([sys.executable, "-m", "onboard.gcs_server", "--mission", str(mission),
                                       "--id", str(vehicle_id), "--staging", str(staging), *extra],
-                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                                     cwd=ROOT, stdout=subprocess.PIPE, stderr=self._err, text=True, env=env)
         line = self.proc.stdout.readline() if self.proc.stdout else ""
         if not line.startswith("gcs_server:"):
             self.stop()
             raise RuntimeError(f"server did not start: {line!r} {self.stderr}")
         self.banner = line.strip()
-        self.stderr = ""
 
     def alive(self) -> bool:
         """Whether the process still runs."""
         return self.proc.poll() is None
 
     def stop(self) -> int:
-        """Terminate (SIGTERM) and wait; returns the exit code."""
+        """Terminate (SIGTERM) and wait; returns the exit code. :attr:`stderr` then holds what it wrote there."""
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
@@ -66,8 +68,12 @@ class ServerProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(5)
-        _, err = self.proc.communicate()
-        self.stderr = err or ""
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        if not self._err.closed:
+            self._err.seek(0)
+            self.stderr = self._err.read()
+            self._err.close()
         return self.proc.returncode
 
     def __enter__(self) -> "ServerProcess":
