@@ -239,6 +239,9 @@ def test_attacks_are_rejected_counted_and_never_disturb_the_real_gcs(tmp_path: P
         assert t.rejected_replayed == 10
         gcs.land()
         assert server.alive()
+        # and everything the agent sent was signed with the vehicle's key
+        seen = gcs.signing.verifier.counters
+        assert seen.accepted > 20 and seen.unsigned == seen.bad_signature == seen.replayed == 0
     attacker.close()
 
 
