@@ -42,8 +42,10 @@ from onboard.phases import CommandResult, Drive, FailsafeAction, FailsafeSetting
 from onboard.signing import agent_link_signing
 from onboard.zenoh_transport import ConsensusTransport
 
-NEIGHBOUR_WAIT_S = 0.05
-"""Longest wall time a follower waits for a neighbour's previous-step sample."""
+CONSENSUS_READY_TIMEOUT_S = 20.0
+"""Longest wall time an agent waits, before the simulator starts, to hear each of its neighbours once."""
+NEIGHBOUR_WAIT_S = 3.0
+"""Longest wall time a follower waits for a neighbour's previous-step sample (once; then it stops waiting for it)."""
 
 
 @dataclass(frozen=True)
@@ -164,6 +166,9 @@ class Agent:
         self.step_index = -1
         self._late: set[int] = set()
         self.stopping = False
+        self.neighbour_timeouts = 0
+        self._warned_not_ready = False
+        """Waits for a neighbour's previous-step sample that ran out (each one a loss of determinism)."""
         """Set (e.g. by a signal handler) to end :meth:`run`."""
         self._last_ff: ReferenceSample | None = None
         self._hil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -179,7 +184,8 @@ class Agent:
         if options.zenoh and len(mission.team.members) > 1:
             creds = load_agent_credentials(mission.security.keystore, vehicle_id) if options.zenoh_auth == "mtls" else None
             self.transport = ConsensusTransport(mission.name, mission.team, mission.graph, vehicle_id, creds,
-                                                lambda: self.now, max_age_s=1.0, auth=options.zenoh_auth).open()
+                                                lambda: self.now, max_age_s=1.0, auth=options.zenoh_auth,
+                                                reliable=True).open()  # lockstep loses no step
 
     def _warm_up(self) -> None:
         """Run the controller once on a synthetic hover so its compiled kernels are ready.
@@ -266,22 +272,37 @@ class Agent:
         self.phases.climb_time_s = p.get("FF_CLIMB_TIME")
 
     def _neighbours(self) -> dict[int, ReferenceSample]:
+        """The neighbours' samples of the previous control step (lockstep-deterministic).
+
+        A neighbour may already have published the current step: only samples
+        strictly older than now are used, so the result does not depend on
+        which process ran first. A neighbour that missed the wait is not waited
+        for again until it is heard from; its newest older sample stands in.
+        """
         assert self.transport is not None
         previous = self.step_index - 1
         waited_for = tuple(j for j in self.heard_ids if j not in self._late)
         got = self.transport.wait_for_step(previous, waited_for, NEIGHBOUR_WAIT_S) if previous >= 0 else {}
-        self._late = {j for j in self.heard_ids if j not in got}
         latest = self.transport.latest()
         for j, s in latest.items():
             self.health.heard(j, s.time_s)
-        latest.update(got)
-        return latest
+        timed_out = {j for j in waited_for if j not in got} if previous >= 0 else set()
+        self.neighbour_timeouts += len(timed_out)
+        if timed_out and self.neighbour_timeouts <= 5:
+            print(f"agent {self.vehicle_id}: t = {self.now:.3f} s: no step-{previous} sample from {sorted(timed_out)} "
+                  f"within {NEIGHBOUR_WAIT_S:g} s; not waiting for them until they are heard again", flush=True)
+        self._late = (self._late | timed_out) - set(got)
+        for j in self._late:
+            s = latest.get(j)
+            if s is not None and s.time_s < self.now - 1e-9:
+                got[j] = s
+        return got
 
     def step(self, meas: Measurement) -> tuple[np.ndarray, bool]:
         """One control period: returns the rotor commands u (4,) and the armed flag."""
         self.meas = meas
         self.now = meas.time_s
-        self.step_index += 1
+        self.step_index = int(round(meas.time_s / self.period_s))  # the simulator's period number
         self.server.poll()
         self._apply_params()
         est: ReferenceSample | None = None
@@ -328,8 +349,9 @@ class Agent:
         while not self.stopping:
             now_wall = time.monotonic()
             if not started and now_wall >= hello_due:
-                self._hil.sendto(self._actuators.encode(0, (0.0, 0.0, 0.0, 0.0), False), self._sim_addr)
-                hello_due = now_wall + 0.2
+                hello_due = now_wall + 0.1
+                if self._consensus_ready(now_wall - first_try):
+                    self._hil.sendto(self._actuators.encode(0, (0.0, 0.0, 0.0, 0.0), False), self._sim_addr)
             timeout = 0.2
             ready, _, _ = select.select(fds, [], [], timeout)
             if self.server.fileno() in ready:
@@ -360,8 +382,33 @@ class Agent:
                                  f"{opts.sim_host}:{opts.sim_port} within {opts.startup_timeout_s:g} s")
         return 0
 
+    def _consensus_ready(self, waited_s: float) -> bool:
+        """Before the first sensor frame: announce ourselves on zenoh and hear every neighbour once.
+
+        The simulator starts when every agent has said hello on the HIL wire,
+        so holding the hello until each graph link has carried a message means
+        no sample of the first control periods is lost to a link still being
+        set up (which would make runs differ).
+        """
+        if self.transport is None:
+            return True
+        self.transport.publish_health(0, HealthStatus(0.0, self.is_leader, "starting", (), 0.0, 0.0))
+        heard = self.transport.neighbour_health()
+        ready = all(j in heard for j in self.heard_ids)
+        if not ready and waited_s > CONSENSUS_READY_TIMEOUT_S:
+            if not self._warned_not_ready:
+                missing = [j for j in self.heard_ids if j not in heard]
+                print(f"agent {self.vehicle_id}: still not hearing neighbours {missing} after "
+                      f"{waited_s:.0f} s; starting anyway", flush=True)
+                self._warned_not_ready = True
+            return True
+        return ready
+
     def close(self) -> None:
         """Save the log and release sockets and the zenoh session."""
+        if self.transport is not None:
+            print(f"agent {self.vehicle_id}: {self.step_index + 1} control periods, "
+                  f"{self.neighbour_timeouts} neighbour wait time-outs", flush=True)
         if self.options.log_dir is not None:
             self.log.save(self.options.log_dir / f"agent_{self.vehicle_id}.npz")
         if self.transport is not None:
