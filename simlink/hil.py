@@ -16,11 +16,11 @@ import errno
 import select
 import socket
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from ffcommon.hilwire import ActuatorCommand, ActuatorDecoder, WireStats
+from ffcommon.hilwire import ActuatorCommand, WireStats
 from simlink.errors import SimError
+from simlink.hilpack import ActuatorDatagramDecoder
 
 _RCVBUF_BYTES = 1 << 20
 _MAX_DATAGRAM = 65535
@@ -40,18 +40,22 @@ class EndpointError(SimError, OSError):
         super().__init__(f"cannot open HIL port {address[0]}:{address[1]}: {problem}")
 
 
-@dataclass
 class PortStats:
     """Counters of one vehicle port (mutable)."""
 
-    wire: WireStats = field(default_factory=WireStats)
-    """Receive counters of the MAVLink parser (garbage, bad CRC, ...)."""
-    sent: int = 0
-    """Datagrams sent to the agent."""
-    unsent: int = 0
-    """Datagrams not sent because no agent address was known yet, or the send failed."""
-    peer: tuple[str, int] | None = None
-    """Last address a valid frame came from (where the simulator answers)."""
+    def __init__(self, decoder: ActuatorDatagramDecoder) -> None:
+        self._decoder = decoder
+        self.sent = 0
+        """Datagrams sent to the agent."""
+        self.unsent = 0
+        """Datagrams not sent because no agent address was known yet, or the send failed."""
+        self.peer: tuple[str, int] | None = None
+        """Last address a valid frame came from (where the simulator answers)."""
+
+    @property
+    def wire(self) -> WireStats:
+        """Receive counters of the MAVLink parser (garbage, bad CRC, ...), a snapshot."""
+        return self._decoder.stats()
 
 
 class Arrival(NamedTuple):
@@ -85,7 +89,7 @@ class HilEndpoint:
 
     def __init__(self, host: str, ports: Mapping[int, int], monitors: Iterable[tuple[str, int]] = ()) -> None:
         self._socks: dict[int, socket.socket] = {}
-        self._by_fd: dict[int, tuple[int, socket.socket, ActuatorDecoder]] = {}
+        self._by_fd: dict[int, tuple[int, socket.socket, ActuatorDatagramDecoder]] = {}
         self.stats: dict[int, PortStats] = {}
         """Per-vehicle counters."""
         self._poll = select.poll()
@@ -101,9 +105,9 @@ class HilEndpoint:
                 except OSError as exc:
                     raise EndpointError((host, port), exc.strerror or str(exc)) from None
                 s.setblocking(False)
-                dec = ActuatorDecoder()
+                dec = ActuatorDatagramDecoder()
                 self._by_fd[s.fileno()] = (vid, s, dec)
-                self.stats[vid] = PortStats(wire=dec.stats)
+                self.stats[vid] = PortStats(dec)
                 self._poll.register(s.fileno(), select.POLLIN)
             self._monitor_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._monitor_sock.setblocking(False)
@@ -164,10 +168,12 @@ class HilEndpoint:
                 if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
                     continue
                 raise
-            cmds, n = dec.decode(data)
+            k, n = dec.decode(data)
             if n:
                 self.stats[vid].peer = addr
-                out.append(Arrival(vid, tuple(cmds), n))
+                rows = dec.commands[:k].tolist()
+                out.append(Arrival(vid, tuple(ActuatorCommand(int(r[0]), (r[1], r[2], r[3], r[4]), r[5] > 0.0,
+                                                              r[6] > 0.0, int(r[7])) for r in rows), n))
         return out
 
     def close(self) -> None:

@@ -1,13 +1,17 @@
-"""Batch encoder of the simulator's sensor datagrams: all vehicles of a period in one compiled call.
+"""Compiled (numba) hot paths of the HIL wire, byte-for-byte equal to :mod:`ffcommon.hilwire`.
 
-:class:`ffcommon.hilwire.SensorFrameEncoder` builds one vehicle's datagram
-with :mod:`struct` in about 10 µs; with N vehicles at 250 Hz that is a large
-share of the simulator's time. :class:`SensorBatchEncoder` produces the same
-bytes (``tests/simlink/test_hilwire.py`` checks them against the struct
-encoder, which is itself checked against pymavlink) for every vehicle at once
-with a numba kernel writing straight from the world's ``(N, 20)`` measurement
-array (:meth:`simlink.world.World.measurement_array`) into a preallocated
-buffer. Message layouts and field meanings: ``docs/hil-wire.md``.
+* :class:`SensorBatchEncoder`: the sensor datagrams of every vehicle of a
+  period in one call, straight from the world's ``(N, 20)`` measurement
+  array (:meth:`simlink.world.World.measurement_array`). The struct encoder
+  :class:`ffcommon.hilwire.SensorFrameEncoder` takes about 10 µs per vehicle.
+* :class:`ActuatorDatagramDecoder`: the simulator's receive side of a port
+  (frames, CRC, HIL_ACTUATOR_CONTROLS, the same counters as
+  :class:`ffcommon.hilwire.ActuatorDecoder`).
+* :class:`SensorDatagramDecoder`: the hover responder's decoder (test tooling).
+
+``tests/simlink/test_hilwire.py`` checks each against the struct codec,
+which is itself checked against pymavlink. Message layouts and field
+meanings: ``docs/hil-wire.md``.
 """
 
 from __future__ import annotations
@@ -304,3 +308,104 @@ def _unpack_sensor(buf, vals, pay, table, count):  # pragma: no cover - compiled
         pos = end
     count[1] += n - used
     return got
+
+
+MAX_COMMANDS_PER_DATAGRAM = 8
+"""HIL_ACTUATOR_CONTROLS frames read from one datagram; more are counted as garbage."""
+
+COUNTERS = ("datagrams", "frames", "bad_crc", "unknown", "garbage_bytes", "garbage_datagrams")
+"""Order of the receive counters (the fields of :class:`ffcommon.hilwire.WireStats`)."""
+
+
+class ActuatorDatagramDecoder:
+    """Compiled receive side of one simulator port: the same frames and counters as
+    :class:`ffcommon.hilwire.ActuatorDecoder` (checked in the tests), without per-frame Python objects."""
+
+    def __init__(self) -> None:
+        self._table = _crc_table()
+        self._pay = np.zeros(88, dtype=np.uint8)
+        self.commands = np.zeros((MAX_COMMANDS_PER_DATAGRAM, 8))
+        """Rows [time_us, u1, u2, u3, u4, armed, lockstep, system id] of the last :meth:`decode`."""
+        self.counts = np.zeros(len(COUNTERS), dtype=np.int64)
+        """Receive counters in :data:`COUNTERS` order (cumulative)."""
+        self.decode(b"\xfd")  # compile now
+        self.counts[:] = 0
+
+    def decode(self, data: bytes) -> tuple[int, int]:
+        """Parse one datagram; returns (commands found, valid frames of any known message).
+
+        The commands are the first rows of :attr:`commands`, in arrival order.
+        """
+        r = _unpack_actuators(np.frombuffer(data, dtype=np.uint8), self.commands, self._pay, self._table, self.counts)
+        return int(r[0]), int(r[1])
+
+    def stats(self) -> hilwire.WireStats:
+        """The counters as a :class:`ffcommon.hilwire.WireStats` snapshot."""
+        return hilwire.WireStats(*(int(x) for x in self.counts))
+
+
+@numba.njit(cache=True)
+def _unpack_actuators(buf, cmds, pay, table, count):  # pragma: no cover - compiled
+    """Frames of ``buf``: HIL_ACTUATOR_CONTROLS into ``cmds``; any known message counts as valid."""
+    f32 = pay.view(np.float32)
+    u64 = pay.view(np.uint64)
+    n = buf.shape[0]
+    pos = 0
+    used = 0
+    valid = 0
+    ncmd = 0
+    count[0] += 1
+    while pos + 12 <= n:
+        if buf[pos] != 0xFD:
+            pos += 1
+            continue
+        plen = np.int64(buf[pos + 1])
+        iflags = buf[pos + 2]
+        msg = np.int64(buf[pos + 7]) | (np.int64(buf[pos + 8]) << 8) | (np.int64(buf[pos + 9]) << 16)
+        end = pos + 12 + plen + (13 if iflags & 1 else 0)
+        if iflags & 0xFE or end > n:
+            pos += 1
+            continue
+        if msg == 93:
+            full, extra = 81, 47
+        elif msg == 0:
+            full, extra = 9, 50
+        elif msg == 107:
+            full, extra = 65, 108
+        elif msg == 331:
+            full, extra = 233, 91
+        elif msg == 291:
+            full, extra = 57, 10
+        elif msg == 115:
+            full, extra = 64, 4
+        else:
+            count[3] += 1
+            pos += 1
+            continue
+        if not _crc_ok(buf, pos, plen, extra, table):
+            count[2] += 1
+            pos += 1
+            continue
+        if msg == 93:
+            if ncmd == cmds.shape[0]:
+                pos += 1
+                continue
+            m = min(plen, full)
+            pay[:full] = 0
+            pay[:m] = buf[pos + 10:pos + 10 + m]
+            # time_usec, flags, controls[16], mode
+            cmds[ncmd, 0] = u64[0]
+            for k in range(4):
+                cmds[ncmd, 1 + k] = f32[4 + k]
+            cmds[ncmd, 5] = 1.0 if pay[80] & 128 else 0.0
+            cmds[ncmd, 6] = 1.0 if pay[8] & 1 else 0.0
+            cmds[ncmd, 7] = buf[pos + 5]
+            ncmd += 1
+        valid += 1
+        used += end - pos
+        pos = end
+    count[1] += valid
+    count[4] += n - used
+    if valid == 0:
+        count[5] += 1
+    return ncmd, valid

@@ -326,3 +326,36 @@ def test_compiled_decoder_matches_the_struct_decoder_and_drops_garbage() -> None
     for _ in range(300):
         assert dec.decode(rng.integers(0, 256, int(rng.integers(0, 400)), dtype=np.uint8).tobytes()) is None
     assert dec.dropped_bytes > 0
+
+
+def test_compiled_actuator_decoder_matches_the_struct_decoder_frame_for_frame() -> None:
+    from simlink.hilpack import ActuatorDatagramDecoder
+
+    rng = np.random.default_rng(23)
+    enc = hilwire.ActuatorEncoder(system_id=4)
+    good = [enc.encode(4000 * k, rng.uniform(0.0, 1.0, 4), armed=bool(k % 2), lockstep=bool(k % 3))
+            for k in range(50)]
+    compiled, reference = ActuatorDatagramDecoder(), hilwire.ActuatorDecoder()
+    for k in range(2000):
+        g = good[k % 50]
+        kind = k % 5
+        if kind == 0:
+            data = rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
+        elif kind == 1:
+            data = g[: int(rng.integers(0, len(g)))]
+        elif kind == 2:
+            b = bytearray(g)
+            bit = int(rng.integers(0, 8 * len(b)))
+            b[bit // 8] ^= 1 << (bit % 8)
+            data = bytes(b)
+        elif kind == 3:
+            data = g + b"xx" + good[(k + 1) % 50]
+        else:
+            data = hilwire.SensorFrameEncoder(1).encode(0, _measurement(rng), heartbeat=True)
+        n, valid = compiled.decode(data)
+        cmds, valid_ref = reference.decode(data)
+        assert (n, valid) == (len(cmds), valid_ref)
+        for row, c in zip(compiled.commands[:n].tolist(), cmds):
+            assert (int(row[0]), tuple(row[1:5]), row[5] > 0, row[6] > 0, int(row[7])) == tuple(c)
+    assert compiled.stats() == reference.stats
+    assert reference.stats.bad_crc > 0 and reference.stats.garbage_datagrams > 0
