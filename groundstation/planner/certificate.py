@@ -209,7 +209,8 @@ def certify(problem: PlanningProblem, trajectories: Sequence[PiecewisePolynomial
     pieces0 = 2 * problem.pieces_per_segment
     coeffs = []
     for traj in trajectories:
-        if traj.basis != "bernstein" or traj.n_segments != problem.n_segments or traj.n_axes != 4:
+        if (traj.basis != "bernstein" or traj.n_segments != problem.n_segments or traj.n_axes != 4
+                or not np.allclose(traj.durations_s, problem.durations_s, rtol=1e-12, atol=0.0)):
             raise ValueError("certify needs 4-axis Bernstein trajectories on the problem's segments")
         coeffs.append(traj.coefficients)
 

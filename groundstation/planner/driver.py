@@ -23,7 +23,13 @@ def _solve(problem: PlanningProblem, mode: str, solver: str, time_limit_s: float
     if mode == "fast":
         return solve_fast(problem, time_limit_s)
     if mode == "exact":
-        return solve_exact(problem, solver, time_limit_s)
+        incumbent = None
+        if solver.upper() == "SCIP":
+            try:
+                incumbent = solve_fast(problem, min(time_limit_s, 10.0)).x
+            except PlannerError:
+                incumbent = None  # exact mode can still find a plan the heuristics missed
+        return solve_exact(problem, solver, time_limit_s, incumbent=incumbent)
     raise PlannerError(f"unknown planner mode {mode!r}: use 'fast' or 'exact'")
 
 
@@ -81,8 +87,6 @@ def solve_problem(build: Callable[[], PlanningProblem], mode: str, solver: str, 
     if result.status == "time_limit" and lower != lower:  # NaN: the solver gave no bound
         gap = float("nan")
     status = result.status
-    if status == "optimal" and gap > 1e-6 and mode == "exact":
-        status = "feasible"
     return Plan(phase=problem.phase, trajectories=trajectories, cost=cost, position_cost=result.position_cost,
                 lower_bound=lower, gap=gap, build_s=build_s, solve_s=solve_s, certify_s=cert.check_s,
                 n_binaries=result.n_binaries, n_continuous=problem.n_vars, mode=mode, solver=result.solver,

@@ -32,9 +32,11 @@ from groundstation.planner import bernstein
 
 AXES = 3
 """Position axes x, y, z."""
-FEASIBILITY_EPS_M = 1e-6
-"""Every collision and workspace constraint is tightened by this much (m) so
-that the solver's feasibility tolerance cannot produce a hair-thin violation."""
+FEASIBILITY_EPS_M = 1e-5
+"""Every collision and workspace constraint is tightened by this much (m) so that a
+solver's feasibility tolerance (MIQP solvers accept about 1e-7 × |rhs|, rhs tens of
+metres) cannot produce a hair-thin violation. Fast and exact mode share it, so the
+fast plan is a feasible point (an incumbent) of the exact MIQP."""
 POSITION_CONTINUITY = 4
 """Continuity of position up to snap (paper §IV)."""
 YAW_CONTINUITY = 2
