@@ -7,7 +7,9 @@
 Runs ``simlink --demo-hover`` as a subprocess (the simulator process plus N
 responder processes talking MAVLink HIL over loopback UDP, in lockstep) and
 reports simulated seconds per wall second, measured from the first control
-period to the last (start-up excluded). Up to five vehicles fly the case
+period to the last (start-up excluded), with where the wall time of a step
+goes (encode + send, waiting for the answers, world step) and the CPU time
+per step of the simulator and of each responder. Up to five vehicles fly the case
 study's team; more vehicles fly a generated mission with the same vehicle
 and obstacles and a 3 m grid of start points. The machine's load average
 is recorded next to the result: on a shared machine it decides the number.
@@ -82,6 +84,10 @@ def run(vehicles: int, duration_s: float, base_port: int, workdir: Path) -> dict
         "wall_seconds": s["wall_seconds"],
         "realtime_factor": s["realtime_factor"],
         "sim_cpu_us_per_step": s["sim_cpu_us_per_step"],
+        "responder_cpu_us_per_step": s.get("responder_cpu_us_per_step"),
+        "send_us_per_step": s["send_us_per_step"],
+        "wait_us_per_step": s["wait_us_per_step"],
+        "world_us_per_step": s["world_us_per_step"],
         "start_wall_seconds": s["start_wall_seconds"],
         "total_wall_seconds": time.monotonic() - t0,
         "hover_error_max_m": s.get("hover_error_max_m"),
@@ -116,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps(r, indent=1) + "\n", encoding="utf-8")
     print(f"sitl_speed: {r['vehicles']} vehicle(s), {r['mode']} at {1.0 / r['control_period_s']:.0f} Hz: "
           f"{r['sim_seconds']:.1f} sim s in {r['wall_seconds']:.2f} wall s = {r['realtime_factor']:.1f}x real time "
-          f"(simulator CPU {r['sim_cpu_us_per_step']:.0f} µs/step, load {r['load_avg_1min_before']:.2f} on "
+          f"(CPU per step: simulator {r['sim_cpu_us_per_step']:.0f} µs, each responder "
+          f"{r['responder_cpu_us_per_step'] or float('nan'):.0f} µs; load {r['load_avg_1min_before']:.2f} on "
           f"{r['cpus']} cores, hover error max {r['hover_error_max_m']:.3f} m)")
     return 0
 

@@ -22,6 +22,7 @@ import argparse
 import ctypes
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -37,7 +38,8 @@ from ffcommon.mission import Mission, Team, load_mission
 from simlink.errors import SimError
 from simlink.groundtruth import GroundTruthLog
 from simlink.hil import EndpointError, HilEndpoint, parse_endpoint
-from simlink.lockstep import LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError, run
+from simlink.lockstep import (LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError, run,
+                              wait_for_hello)
 from simlink.world import World
 
 EXIT_OK = 0
@@ -87,6 +89,19 @@ class Children:
         argv = [sys.executable, "-m", "simlink.hover_responder", "--mission", str(mission_path),
                 "--vehicle", str(vehicle_id), "--host", host, "--port", str(port)]
         self.processes[vehicle_id] = subprocess.Popen(argv, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+
+    def cpu_seconds(self) -> float | None:
+        """User + system CPU time used so far by all children (s), from ``/proc``; None where unavailable."""
+        total = 0.0
+        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        for p in self.processes.values():
+            try:
+                stat = Path(f"/proc/{p.pid}/stat").read_text()
+            except OSError:
+                return None
+            fields = stat[stat.rfind(")") + 2:].split()
+            total += (int(fields[11]) + int(fields[12])) / tick
+        return total
 
     def died(self) -> str | None:
         """A message if a child has exited, else None."""
@@ -211,6 +226,9 @@ def _summary(res: RunResult, ids: Sequence[int], endpoint: HilEndpoint, hover: t
         "wall_seconds": res.wall_seconds,
         "realtime_factor": res.realtime_factor,
         "sim_cpu_us_per_step": 1e6 * res.cpu_seconds / res.steps if res.steps else 0.0,
+        "send_us_per_step": 1e6 * res.send_seconds / res.steps if res.steps else 0.0,
+        "wait_us_per_step": 1e6 * res.wait_seconds / res.steps if res.steps else 0.0,
+        "world_us_per_step": 1e6 * res.step_seconds / res.steps if res.steps else 0.0,
         "start_wall_seconds": res.start_wall_seconds,
         "lost": ",".join(str(v) for v in res.lost),
         "link_events": len(res.events),
@@ -272,9 +290,19 @@ def execute(args: argparse.Namespace) -> int:
             if not args.quiet:
                 print(f"simlink: vehicle {ev.vehicle_id} {ev.kind} at sim t = {ev.time_s:.3f} s", file=sys.stderr)
 
-        res = run(world, endpoint, settings, log=_Tee(log, meter), abort=children.died if args.demo_hover else None,
-                  on_event=on_event)
+        abort = children.died if args.demo_hover else None
+        start_wall = 0.0
+        if settings.mode == LOCKSTEP:
+            # the hellos first, so that the children's start-up stays out of their CPU count
+            start_wall = wait_for_hello(endpoint, settings.start_timeout_s, abort=abort)
+        cpu_children = children.cpu_seconds() if args.demo_hover else None
+        res = run(world, endpoint, settings, log=_Tee(log, meter), abort=abort, on_event=on_event)
         summary = _summary(res, ids, endpoint, meter.summary() if meter else None, len(world.collisions), world.seed)
+        summary["start_wall_seconds"] += start_wall
+        if cpu_children is not None:
+            cpu_after = children.cpu_seconds()
+            if cpu_after is not None and res.steps:
+                summary["responder_cpu_us_per_step"] = 1e6 * (cpu_after - cpu_children) / res.steps / len(ids)
         if args.log is not None:
             summary["log"] = str(args.log)
         print(_line(summary))

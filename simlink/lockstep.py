@@ -124,6 +124,12 @@ class RunResult:
     """Wall time from the first period to the end (s), start-up excluded."""
     cpu_seconds: float
     """CPU time (user + system) of the simulator process over the same span (s)."""
+    send_seconds: float
+    """Wall time spent encoding and sending the sensor datagrams (s)."""
+    wait_seconds: float
+    """Wall time spent waiting for and reading the agents' answers (s); lockstep: the round trip."""
+    step_seconds: float
+    """Wall time spent in ``world.step`` and the ground-truth log (s)."""
     start_wall_seconds: float
     """Wall time spent waiting for the agents' hellos (s)."""
     events: tuple[LinkEvent, ...]
@@ -355,7 +361,9 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
     measurements = world.measurement_array()
     armed_now = world.armed_array()
     monotonic = time.monotonic
+    t_send = t_wait = t_step = 0.0
     for k in range(n_steps):
+        ta = monotonic()
         t_us = k * period_us
         hb = k % hb_every == 0
         sq = k % sq_every == 0
@@ -368,8 +376,10 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
             check_abort()
         commands: dict[int, tuple[float, ...]] = {}
         armed: dict[int, bool] = {}
+        tb = monotonic()
+        t_send += tb - ta
         if lockstep:
-            barrier.begin(t_us, monotonic())
+            barrier.begin(t_us, tb)
             while not barrier.done:
                 wait = barrier.deadline - monotonic()
                 arrivals = receive(min(wait, _MAX_WAIT_S)) if wait > 0 else receive(0.0)
@@ -410,10 +420,14 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
                 elif not silent and vid in rt_lost:
                     rt_lost.discard(vid)
                     note("rejoined", vid, t_us * 1e-6)
+        tc = monotonic()
+        t_wait += tc - tb
         world.step(commands, armed)
         if log is not None:
             log.record()
+        t_step += monotonic() - tc
     wall = time.monotonic() - t0
     return RunResult(mode=settings.mode, steps=n_steps, control_period_s=period_s, sim_seconds=n_steps * period_s,
-                     wall_seconds=wall, cpu_seconds=time.process_time() - cpu0, start_wall_seconds=start_wall,
+                     wall_seconds=wall, cpu_seconds=time.process_time() - cpu0, send_seconds=t_send,
+                     wait_seconds=t_wait, step_seconds=t_step, start_wall_seconds=start_wall,
                      events=tuple(events), stale_commands=stale, overruns=overruns)
