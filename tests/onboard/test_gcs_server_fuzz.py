@@ -40,7 +40,7 @@ def _valid_frames(rng: random.Random, key: bytes | None) -> list[bytes]:
         return rng.randrange(-(1 << 31), 1 << 31)
 
     target = rng.choice([0, 1, 2])
-    cmd = rng.choice([400, 22, 21, 17, 193, 176, 511, 512, 520, 31010, 31011, rng.randrange(65536)])
+    cmd = rng.choice([400, 22, 21, 17, 193, 176, 511, 512, 520, 31010, 31011, 31012, rng.randrange(65536)])
     ftp = mavftp.FtpMessage(rng.randrange(65536), rng.randrange(6), rng.choice(list(range(16)) + [128, 129, 200]),
                             rng.randrange(256), rng.randrange(256), rng.randrange(2), rng.randrange(1 << 32),
                             bytes(rng.randrange(256) for _ in range(rng.randrange(mavftp.MAX_DATA + 1))))

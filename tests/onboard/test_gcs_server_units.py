@@ -64,6 +64,9 @@ class StubAgent:
     def start(self, phase: str, start_time_s: float, follower_duration_s: float) -> CommandResult:
         return self._ok("start", phase, start_time_s, follower_duration_s)
 
+    def schedule_takeoff(self, start_time_s: float, altitude_m: float) -> CommandResult:
+        return self._ok("schedule_takeoff", start_time_s, altitude_m)
+
 
 class Rig:
     """A server on a fake clock and a raw pymavlink peer."""
@@ -187,11 +190,14 @@ def test_commands_reach_the_agent_with_their_arguments(rig: Rig) -> None:
     rig.send(rig.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 129, 4, 3, 0, 0, 0, 0))
     rig.send(rig.mav.command_int_encode(1, 1, 1, gcslink.MAV_CMD_FF_FOLLOW_OBSERVER, 0, 0, 24.0, 0, 0, 0,
                                         31_250, 0, 0))
+    rig.send(rig.mav.command_int_encode(1, 1, 1, gcslink.MAV_CMD_FF_SCHEDULE_TAKEOFF, 0, 0, 4.5, 0, 0, 0,
+                                        9_000, 0, 0))
     rig.send(rig.mav.command_long_encode(2, 1, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0))  # not for us
     rig.send(rig.mav.command_long_encode(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 80.0))
-    assert rig.agent.calls == [("takeoff", 4.0), ("takeoff", 6.0), ("disarm", True), ("hold",)]
+    assert rig.agent.calls == [("takeoff", 4.0), ("takeoff", 6.0), ("disarm", True), ("hold",),
+                               ("schedule_takeoff", 9.0, 4.5)]
     acks = [m for m in rig.received() if m.get_type() == "COMMAND_ACK"]
-    assert [a.result for a in acks] == [0, 0, 0, 0, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_DENIED]
+    assert [a.result for a in acks] == [0, 0, 0, 0, mavlink.MAV_RESULT_DENIED, 0, mavlink.MAV_RESULT_DENIED]
     # vehicle 1 is the case study's leader: it refuses to follow an observer
 
 
