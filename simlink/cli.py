@@ -233,6 +233,7 @@ def _summary(res: RunResult, ids: Sequence[int], endpoint: HilEndpoint, hover: t
         "lost": ",".join(str(v) for v in res.lost),
         "link_events": len(res.events),
         "stale_commands": res.stale_commands,
+        "invalid_commands": res.invalid_commands,
         "overruns": res.overruns,
         "garbage_datagrams": garbage,
         "bad_crc_frames": bad_crc,
@@ -343,6 +344,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("simlink: terminated", file=sys.stderr)
         return EXIT_TERMINATED
     except FormflightError as exc:
+        print(f"simlink: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
         print(f"simlink: {exc}", file=sys.stderr)
         return 1
     finally:

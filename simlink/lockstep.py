@@ -136,6 +136,8 @@ class RunResult:
     """Lost / rejoined vehicles, in order."""
     stale_commands: int
     """Commands that answered an older period (ignored in lockstep)."""
+    invalid_commands: int
+    """Commands with a NaN or infinite control value (dropped: they answer nothing)."""
     overruns: int
     """Real time: periods that ended more than one period late."""
 
@@ -208,6 +210,10 @@ class LockstepBarrier:
         self.lost.update(gone)
         self.waiting.clear()
         return gone
+
+
+def _finite(controls: tuple[float, ...]) -> bool:
+    return math.isfinite(controls[0] + controls[1] + controls[2] + controls[3])
 
 
 def wait_for_hello(endpoint: HilEndpoint, timeout_s: float, *, tick: Callable[[], None] | None = None,
@@ -333,6 +339,7 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
 
     events: list[LinkEvent] = []
     stale = 0
+    invalid = 0
     overruns = 0
     barrier = LockstepBarrier(ids, settings.lost_timeout_s)
     last_heard = {v: time.monotonic() for v in ids}
@@ -385,6 +392,9 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
                 arrivals = receive(min(wait, _MAX_WAIT_S)) if wait > 0 else receive(0.0)
                 for a in arrivals:
                     for c in a.commands:
+                        if not _finite(c.controls):
+                            invalid += 1
+                            continue
                         verdict = barrier.answer(a.vehicle_id, c.time_us)
                         if verdict is None:
                             stale += 1
@@ -407,6 +417,9 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
                 for a in receive(deadline - now):
                     last_heard[a.vehicle_id] = now
                     for c in a.commands:
+                        if not _finite(c.controls):
+                            invalid += 1
+                            continue
                         commands[a.vehicle_id] = c.controls
                         armed[a.vehicle_id] = c.armed
             now = monotonic()
@@ -430,4 +443,4 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
     return RunResult(mode=settings.mode, steps=n_steps, control_period_s=period_s, sim_seconds=n_steps * period_s,
                      wall_seconds=wall, cpu_seconds=time.process_time() - cpu0, send_seconds=t_send,
                      wait_seconds=t_wait, step_seconds=t_step, start_wall_seconds=start_wall,
-                     events=tuple(events), stale_commands=stale, overruns=overruns)
+                     events=tuple(events), stale_commands=stale, invalid_commands=invalid, overruns=overruns)

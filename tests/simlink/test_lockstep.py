@@ -48,12 +48,14 @@ def test_parse_endpoint() -> None:
 class _Agent(threading.Thread):
     """A hover controller on the far side of the HIL wire, in a thread (the loop under test is the product code)."""
 
-    def __init__(self, port: int, vehicle_id: int, silent_after_s: float | None = None) -> None:
+    def __init__(self, port: int, vehicle_id: int, silent_after_s: float | None = None,
+                 nan_after_s: float | None = None) -> None:
         super().__init__(daemon=True)
         m = load_mission(CASE_STUDY)
         p0 = tuple(float(x) for x in m.team.member(vehicle_id).initial_position_m)
         self.ctl = HoverController(m.vehicle, HoverPlan(p0, (p0[0], p0[1], -1.0), climb_time_s=2.0))
-        self.port, self.vehicle_id, self.silent_after_s = port, vehicle_id, silent_after_s
+        self.port, self.vehicle_id = port, vehicle_id
+        self.silent_after_s, self.nan_after_s = silent_after_s, nan_after_s
         self.stop = threading.Event()
 
     def run(self) -> None:
@@ -74,7 +76,10 @@ class _Agent(threading.Thread):
                     continue
                 if self.silent_after_s is not None and v[0] >= round(self.silent_after_s * 1e6):
                     continue
-                s.send(act.encode(int(v[0]), self.ctl.command_from_sample(v), armed=True))
+                u = self.ctl.command_from_sample(v)
+                if self.nan_after_s is not None and v[0] >= round(self.nan_after_s * 1e6):
+                    u = (float("nan"), 0.5, 0.5, 0.5)
+                s.send(act.encode(int(v[0]), u, armed=True))
 
 
 def _world_and_endpoint(base: int, ids: tuple[int, ...]) -> tuple[World, HilEndpoint]:
@@ -130,3 +135,20 @@ def test_realtime_run_paces_to_the_wall_clock_and_never_waits() -> None:
     assert res.lost == (1,)
     assert world.state(1).landed
     assert np.all(world.state(1).rotor_speeds_rad_s == 0.0)
+
+
+def test_commands_that_are_not_finite_are_dropped_and_do_not_crash_the_world() -> None:
+    world, ep = _world_and_endpoint(20630, (1, 2))
+    agents = [_Agent(20631, 1), _Agent(20632, 2, nan_after_s=0.2)]
+    for a in agents:
+        a.start()
+    try:
+        res = run(world, ep, LoopSettings(duration_s=0.8, lost_timeout_s=0.2, start_timeout_s=10.0))
+    finally:
+        for a in agents:
+            a.stop.set()
+        ep.close()
+    assert res.steps == 200
+    assert res.lost == (2,) and res.events[0].time_s == pytest.approx(0.2)
+    assert res.invalid_commands >= 1
+    assert np.isfinite(world.commands_array()).all()
