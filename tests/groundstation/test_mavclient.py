@@ -33,6 +33,7 @@ def _ftp_opcode(frame: bytes) -> int | None:
     return payload[3 + 3] if len(payload) > 6 else 0  # 3 target bytes, then seq (2), session (1), opcode
 
 
+@pytest.mark.slow
 def test_upload_survives_20_percent_loss_both_ways(tmp_path: Path) -> None:
     mission_path = make_mission(tmp_path, 23400)
     key = gcs_signing_key(load_mission(mission_path), 1)

@@ -194,6 +194,7 @@ def test_bad_command_line_input_exits_2_with_a_message(tmp_path: Path) -> None:
         assert out.returncode == 2 and words in out.stderr and "Traceback" not in out.stderr
 
 
+@pytest.mark.slow
 def test_follower_and_leader_commands(tmp_path: Path) -> None:
     mission_path = make_mission(tmp_path, 23330, signing=False)
     with ServerProcess(mission_path, 1, tmp_path / "s1"), ServerProcess(mission_path, 3, tmp_path / "s3"), \
