@@ -111,7 +111,8 @@ HIL_STATE_QUATERNION = MessageSpec("HIL_STATE_QUATERNION", 115, 4, struct.Struct
 ESC_STATUS = MessageSpec("ESC_STATUS", 291, 10, struct.Struct("<Q4i4f4fB"))
 """time_usec, rpm[4], voltage[4], current[4], index."""
 ODOMETRY = MessageSpec("ODOMETRY", 331, 91, struct.Struct("<Q13f21f21f4Bb"))
-"""time_usec, x y z, q[4], v xyz, rates xyz, pose_cov[21], vel_cov[21], frame_id, child_frame_id, reset_counter, estimator_type, quality."""
+"""time_usec, x y z, q[4], v xyz, rates xyz, pose_cov[21], vel_cov[21], frame_id, child_frame_id,
+reset_counter, estimator_type, quality."""
 
 SPECS: dict[int, MessageSpec] = {s.msg_id: s for s in (HEARTBEAT, HIL_ACTUATOR_CONTROLS, HIL_SENSOR,
                                                        HIL_STATE_QUATERNION, ESC_STATUS, ODOMETRY)}
@@ -493,7 +494,8 @@ class ActuatorDecoder:
         for fr in frames:
             if fr.msg_id == 93:
                 v = HIL_ACTUATOR_CONTROLS.layout.unpack(fr.payload)
-                cmds.append(ActuatorCommand(time_us=v[0], controls=v[2:6], armed=bool(v[18] & MAV_MODE_FLAG_SAFETY_ARMED),
+                cmds.append(ActuatorCommand(time_us=v[0], controls=v[2:6],
+                                            armed=bool(v[18] & MAV_MODE_FLAG_SAFETY_ARMED),
                                             lockstep=bool(v[1] & HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP),
                                             system_id=fr.system_id))
         return cmds, len(frames)

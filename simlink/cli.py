@@ -38,8 +38,8 @@ from ffcommon.mission import Mission, Team, load_mission
 from simlink.errors import SimError
 from simlink.groundtruth import GroundTruthLog
 from simlink.hil import EndpointError, HilEndpoint, parse_endpoint
-from simlink.lockstep import (LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError, run,
-                              wait_for_hello)
+from simlink.lockstep import (LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError,
+                              run, wait_for_hello)
 from simlink.world import World
 
 EXIT_OK = 0
@@ -186,7 +186,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--monitor", action="append", default=[], metavar="HOST:PORT",
                     help="also send heartbeats and 10 Hz HIL_STATE_QUATERNION here (e.g. MAVSDK udpin); repeatable")
     ap.add_argument("--start-timeout", type=float, default=60.0, help="wall s to wait for every agent's hello")
-    ap.add_argument("--lost-timeout", type=float, help="wall s before a silent vehicle is lost (default: sim.lost_timeout_s)")
+    ap.add_argument("--lost-timeout", type=float,
+                    help="wall s before a silent vehicle is lost (default: sim.lost_timeout_s)")
     ap.add_argument("--json", type=Path, help="write the run summary as one flat JSON object")
     ap.add_argument("--quiet", action="store_true", help="no event lines, only the summary")
     ap.set_defaults(mode=LOCKSTEP)

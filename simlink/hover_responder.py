@@ -350,7 +350,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hover_responder: {exc}", file=sys.stderr)
         return 2
     except KeyError:
-        print(f"hover_responder: {args.mission}: team.vehicle: no vehicle {args.vehicle} (ids {list(mission.team.ids)})",
+        print(f"hover_responder: {args.mission}: team.vehicle: no vehicle {args.vehicle} "
+              f"(ids {list(mission.team.ids)})",
               file=sys.stderr)
         return 2
     p0 = tuple(float(x) for x in member.initial_position_m)

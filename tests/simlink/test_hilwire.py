@@ -125,8 +125,9 @@ def test_sensor_datagram_is_byte_exact_with_pymavlink(seed: int, esc_dialect) ->
     alt = int(round((o.altitude_m - pos[2]) * 1000.0))
     sp = int(round(100.0 * math.sqrt(sum(v * v for v in vel))))
     mg = 1000.0 / 9.80665
-    parts.append(_pack(ref.hil_state_quaternion_encode(t_us, q, *gyro, lat, lon, alt, *[int(round(100 * v)) for v in vel],
-                                                       sp, sp, *[int(round(a * mg)) for a in acc]), ref))
+    vel_cm = [int(round(100 * v)) for v in vel]
+    parts.append(_pack(ref.hil_state_quaternion_encode(t_us, q, *gyro, lat, lon, alt, *vel_cm, sp, sp,
+                                                       *[int(round(a * mg)) for a in acc]), ref))
     esc.seq = ref.seq
     rpm = [int(round(w * 60.0 / (2.0 * math.pi))) for w in m.rotor_speeds_rad_s]
     parts.append(_pack(esc.esc_status_encode(0, t_us, rpm, [0.0] * 4, [0.0] * 4), esc))
