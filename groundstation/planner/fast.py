@@ -33,7 +33,8 @@ import numpy as np
 from groundstation.planner import bernstein, qp
 from groundstation.planner.errors import PlanInfeasibleError, SolverFailedError, SolverTimeoutError
 from groundstation.planner.guide import GridGuide, timed_guide
-from groundstation.planner.model import Group, GroupRows, PlanningProblem, collision_groups, group_rows, option_margins
+from groundstation.planner.model import (FEASIBILITY_EPS_M, Group, GroupRows, PlanningProblem, collision_groups,
+                                         group_rows, option_margins)
 
 SLACK_TOL_M = 1e-7
 """A disjunction whose phase-1 slack is below this counts as satisfied (the hard QP then re-solves without slack)."""
@@ -84,28 +85,48 @@ class _Context:
         self.problem = problem
         self.base = qp.qp_base(problem)
         self.groups: list[Group] = collision_groups(problem)
-        self.rows: GroupRows = group_rows(problem, self.groups)
         self.n_options = int(sum(len(g.offsets) for g in self.groups))
-        self.starts = self.rows.option_start
         self.breaks = np.concatenate([[0.0], np.cumsum(problem.durations_s)])
+        counts = np.array([len(g.offsets) for g in self.groups], dtype=int)
+        self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int) if len(counts) else counts
+        width = int(counts.max()) if len(counts) else 1
+        self.pad_valid = np.arange(width)[None, :] < counts[:, None]
+        self.pad_index = np.where(self.pad_valid, self.starts[:, None] + np.arange(width)[None, :], 0)
         self.qp_count = 0
         self.hint = np.zeros(problem.n_vars)
+        self._rows: GroupRows | None = None
+        self.group_dual = np.zeros(len(self.groups))
+        self.ref_margins = np.zeros(self.n_options)
+
+    @property
+    def rows(self) -> GroupRows:
+        """All option rows (built on first use: a plan without conflicts never needs them)."""
+        if self._rows is None:
+            self._rows = group_rows(self.problem, self.groups)
+        return self._rows
+
+    def geometric_margins(self, x: np.ndarray) -> np.ndarray:
+        """Per global option id, the same margins as :func:`option_margins`, from the piece control points."""
+        c = self.problem.coefficients(x)
+        out = np.empty(self.n_options)
+        for g, grp in enumerate(self.groups):
+            q = c[grp.vehicle, grp.segment] if grp.other < 0 else c[grp.vehicle, grp.segment] - c[grp.other, grp.segment]
+            pts = bernstein.subdivision_matrix(self.problem.order, grp.piece[0], grp.piece[1]) @ q.T  # (n1, 3)
+            out[self.starts[g]:self.starts[g] + len(grp.offsets)] = (
+                np.min(pts @ grp.normals.T, axis=0) - grp.offsets - FEASIBILITY_EPS_M)
+        return out
 
     def piece_times(self, g: Group) -> np.ndarray:
         t0 = self.breaks[g.segment]
         dur = self.problem.durations_s[g.segment]
         return t0 + dur * (g.piece[0] + (g.piece[1] - g.piece[0]) * np.linspace(0.0, 1.0, SAMPLES_PER_PIECE))
 
-    def best_options(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def best_options(self, x: np.ndarray, geometric: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Per group: option with the largest margin on the control points of ``x``, and that margin."""
-        marg = option_margins(self.rows, x, self.n_options)
-        best = np.empty(len(self.groups), dtype=int)
-        val = np.empty(len(self.groups))
-        for g, grp in enumerate(self.groups):
-            m = marg[self.starts[g]:self.starts[g] + len(grp.offsets)]
-            best[g] = int(np.argmax(m))
-            val[g] = m[best[g]]
-        return best, val
+        marg = self.geometric_margins(x) if geometric else option_margins(self.rows, x, self.n_options)
+        padded = np.where(self.pad_valid, marg[self.pad_index], -np.inf)
+        best = np.argmax(padded, axis=1)
+        return best, padded[np.arange(len(best)), best]
 
     def solve_assignment(self, choice: np.ndarray, slack_weight: float | None, deadline: float) -> qp.QpResult:
         """QP with the chosen option of every group, its rows generated lazily.
@@ -137,6 +158,8 @@ class _Context:
             if not np.any(viol):
                 if slack_weight is None:
                     self.hint = res.x
+                    self.group_dual = np.zeros(len(self.groups))
+                    np.add.at(self.group_dual, self.rows.group[mask], np.maximum(res.dual_in, 0.0))
                 return res
             active[self.rows.group[viol]] = True
 
@@ -193,29 +216,33 @@ def _local_search(ctx: _Context, choice: np.ndarray, hard: qp.QpResult,
                   deadline: float) -> tuple[np.ndarray, qp.QpResult]:
     """First-improvement search over single switches of binding disjunctions.
 
-    A disjunction binds when its chosen half-space touches the solution's
-    control points; switching it to another option (and letting the QP move
-    the curve) is the move the MIQP's branching would consider next. Stops at
-    a local optimum or at ``deadline``.
+    A disjunction binds when its multiplier in the last QP is positive;
+    switching it to another option (and letting the QP move the curve) is the
+    move the MIQP's branching would consider next. Disjunctions are tried in
+    order of their multipliers (the ones holding the cost up most first), and
+    their options in order of how well the unconstrained curve satisfies
+    them. Stops at a local optimum or at ``deadline``.
     """
     improved = True
     while improved and time.perf_counter() < deadline:
         improved = False
-        marg = option_margins(ctx.rows, hard.x, ctx.n_options)
-        chosen_margin = marg[ctx.starts + choice]
-        binding = np.nonzero(chosen_margin < 1e-4)[0]
-        for g in binding:
+        duals = ctx.group_dual.copy()
+        order = [int(g) for g in np.argsort(-duals) if duals[g] > 1e-9 * max(hard.cost, 1e-12)]
+        for g in order:
             grp = ctx.groups[g]
-            for o in range(len(grp.offsets)):
+            prefs = ctx.ref_margins[ctx.starts[g]:ctx.starts[g] + len(grp.offsets)]
+            for o in np.argsort(-prefs):
                 if o == choice[g] or time.perf_counter() > deadline:
                     continue
                 trial_choice = choice.copy()
                 trial_choice[g] = o
+                saved = (ctx.hint, ctx.group_dual)
                 trial = ctx.solve_assignment(trial_choice, None, deadline)
                 if trial.x is not None and trial.cost < hard.cost * (1.0 - 1e-6):
                     choice, hard = trial_choice, trial
                     improved = True
                     break
+                ctx.hint, ctx.group_dual = saved
             if improved:
                 break
     return choice, hard
@@ -253,7 +280,8 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     n_bin = ctx.n_options
     if not ctx.groups:
         return SolveResult(ref.x, ref.cost, lower, 0, "optimal", "Clarabel", "no disjunctions")
-    ref_best, ref_val = ctx.best_options(ref.x)
+    ref_best, ref_val = ctx.best_options(ref.x, geometric=True)
+    ctx.ref_margins = ctx.geometric_margins(ref.x)
     conflict = ref_val < 0.0
     if not np.any(conflict):
         return SolveResult(ref.x, ref.cost, lower, n_bin, "optimal", "Clarabel",

@@ -342,7 +342,11 @@ class GroupRows:
 
 
 def group_rows(problem: PlanningProblem, groups: list[Group], eps_m: float = FEASIBILITY_EPS_M) -> GroupRows:
-    """Build the rows of every option of every group, each tightened by ``eps_m``."""
+    """Build the rows of every option of every group, each tightened by ``eps_m``.
+
+    Row ``(o, r)`` of a group says ``normal_o · q_r ≥ offset_o + eps`` for control
+    point ``r`` of the piece, written as ``A x ≤ b``.
+    """
     n1 = problem.n_coeffs
     rows: list[np.ndarray] = []
     cols: list[np.ndarray] = []
@@ -353,30 +357,33 @@ def group_rows(problem: PlanningProblem, groups: list[Group], eps_m: float = FEA
     starts = np.zeros(len(groups), dtype=int)
     r = 0
     n_opt = 0
+    coef = np.arange(n1)
     for g, grp in enumerate(groups):
         s = bernstein.subdivision_matrix(problem.order, grp.piece[0], grp.piece[1])  # (n1, n1)
+        n_o = len(grp.offsets)
         starts[g] = n_opt
-        n_opt += len(grp.offsets)
-        for o, (nrm, off) in enumerate(zip(grp.normals, grp.offsets)):
-            axes = np.nonzero(np.abs(nrm) > 0.0)[0]
-            members = [(grp.vehicle, 1.0)] + ([(grp.other, -1.0)] if grp.other >= 0 else [])
-            for veh, sign in members:
-                for a in axes:
-                    base = problem.index(veh, grp.segment, a)
-                    block = -sign * nrm[a] * s  # rows: control points; cols: coefficients
-                    rr, cc = np.nonzero(block)
-                    rows.append(r + rr)
-                    cols.append(base + cc)
-                    vals.append(block[rr, cc])
-            b.append(np.full(n1, -(off + eps_m)))
-            gidx.append(np.full(n1, g))
-            oidx.append(np.full(n1, o))
-            r += n1
+        n_opt += n_o
+        members = [(grp.vehicle, 1.0)] + ([(grp.other, -1.0)] if grp.other >= 0 else [])
+        signs = np.array([sg for _, sg in members])
+        # value[o, r, m, a, c] = −sign_m · N[o, a] · S[r, c]
+        value = -(signs[None, None, :, None, None] * grp.normals[:, None, None, :, None] * s[None, :, None, None, :])
+        row = r + (np.arange(n_o)[:, None] * n1 + np.arange(n1)[None, :])
+        col = np.array([[problem.index(veh, grp.segment, a) + coef for a in range(AXES)] for veh, _ in members])
+        shape = value.shape
+        rows.append(np.broadcast_to(row[:, :, None, None, None], shape).reshape(-1))
+        cols.append(np.broadcast_to(col[None, None, :, :, :], shape).reshape(-1))
+        vals.append(value.reshape(-1))
+        b.append(np.repeat(-(grp.offsets + eps_m), n1))
+        gidx.append(np.full(n_o * n1, g))
+        oidx.append(np.repeat(np.arange(n_o), n1))
+        r += n_o * n1
     if r == 0:
         empty = np.zeros(0)
         return GroupRows(sp.csr_matrix((0, problem.n_vars)), empty, empty.astype(int), empty.astype(int),
                          starts, empty.astype(int))
-    a = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r, problem.n_vars))
+    v = np.concatenate(vals)
+    nz = v != 0.0
+    a = sp.csr_matrix((v[nz], (np.concatenate(rows)[nz], np.concatenate(cols)[nz])), shape=(r, problem.n_vars))
     group = np.concatenate(gidx)
     option = np.concatenate(oidx)
     return GroupRows(a, np.concatenate(b), group, option, starts, starts[group] + option)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import clarabel
 import numpy as np
@@ -25,6 +25,8 @@ class QpResult:
     """Clarabel status."""
     solve_s: float
     """Solver time (s)."""
+    dual_in: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Multipliers (≥ 0) of the ``A_in x ≤ b_in`` rows: how much each row holds the cost up."""
 
 
 @dataclass(frozen=True)
@@ -105,4 +107,6 @@ def solve(base: QpBase, a_in: sp.csr_matrix | None = None, b_in: np.ndarray | No
         return QpResult(None, np.zeros(ns), float("inf"), status, float(sol.solve_time))
     z = np.asarray(sol.x)
     x = z[:nx]
-    return QpResult(x, np.maximum(z[nx:], 0.0), float(x @ (base.p @ x)), status, float(sol.solve_time))
+    n_eq = base.a_eq.shape[0]
+    dual = np.asarray(sol.z)[n_eq:n_eq + a_in.shape[0]] / (2.0 * base.cost_scale)
+    return QpResult(x, np.maximum(z[nx:], 0.0), float(x @ (base.p @ x)), status, float(sol.solve_time), dual)
