@@ -113,7 +113,8 @@ def main() -> None:
         args.json.write_text(json.dumps(out, indent=1) + "\n")
     print(f"gcs_link: poll idle {out['poll_idle_us']:.2f} µs, streaming {out['poll_streaming_us']:.2f} µs/call; "
           f"command RTT median {out['command_rtt_ms_median']:.2f} ms; {len(data)} B upload clean "
-          f"{out['upload_clean_s'] * 1e3:.0f} ms, {args.loss:.0%} loss each way {out['upload_lossy_s_mean']:.2f} s mean "
+          f"{out['upload_clean_s'] * 1e3:.0f} ms, {args.loss:.0%} loss each way "
+          f"{out['upload_lossy_s_mean']:.2f} s mean "
           f"({out['upload_retransmissions_mean']:.1f} retransmissions, verified={bool(ok)})")
 
 

@@ -1,4 +1,4 @@
-"""Harness for wire 2 (GCS ⇄ agent): test missions on chosen ports, agent server processes, trajectory files, a lossy relay.
+"""Harness for wire 2 (GCS ⇄ agent): test missions, agent server processes, trajectory files, a lossy relay.
 
 Used by the wire-2 tests and by ``benchmarks/gcs_link.py``.
 """

@@ -226,7 +226,7 @@ class VehicleLink:
 
     # -- pumping ---------------------------------------------------------------------
     def pump(self, timeout_s: float = 0.0) -> None:
-        """Receive whatever arrives within ``timeout_s`` (at least one non-blocking pass) and keep the heartbeat going."""
+        """Receive what arrives within ``timeout_s`` (at least one non-blocking pass); keep the heartbeat going."""
         self._wait(lambda: False, timeout_s)
 
     def _wait(self, done: Callable[[], object], timeout_s: float) -> object:
@@ -585,7 +585,8 @@ class VehicleLink:
         """The vehicle's CalcFileCRC32 of ``path`` (FTP CRC variant)."""
         reply = self._ftp_path_op(Opcode.CALC_FILE_CRC32, path)
         if reply.opcode != Opcode.ACK or len(reply.data) < 4:
-            raise UploadError(self.vehicle_id, f"CalcFileCRC32 {path}: {reply.error.name if reply.error else 'bad reply'}")
+            why = reply.error.name if reply.error else "bad reply"
+            raise UploadError(self.vehicle_id, f"CalcFileCRC32 {path}: {why}")
         return int.from_bytes(reply.data[:4], "little")
 
     def list_directory(self, path: str) -> list[tuple[str, bool, int]]:
@@ -685,7 +686,8 @@ class VehicleLink:
                 offset += len(chunk)
             reply = self._ftp_request(Opcode.TERMINATE_SESSION, session=session, stats=retx)
             if reply.opcode != Opcode.ACK:
-                raise UploadError(self.vehicle_id, f"TerminateSession {path}: {reply.error.name if reply.error else 'NAK'}")
+                why = reply.error.name if reply.error else "NAK"
+                raise UploadError(self.vehicle_id, f"TerminateSession {path}: {why}")
         finally:
             stats[0] += retx[0]
 

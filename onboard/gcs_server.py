@@ -357,7 +357,8 @@ class GcsServer:
     def _send_param(self, index: int) -> None:
         spec = self.params.spec(index)
         value = encode_value(spec.type, self.params.get(spec.name))
-        self._send(self._enc.param_value_encode(spec.name.encode("ascii"), value, int(spec.type), len(self.params), index))
+        self._send(self._enc.param_value_encode(spec.name.encode("ascii"), value, int(spec.type), len(self.params),
+                                                index))
 
     def _param_read(self, msg: object) -> None:
         try:
@@ -387,7 +388,8 @@ class GcsServer:
         params = (m.param1, m.param2, m.param3, m.param4)  # type: ignore[attr-defined]
         extra = (m.x, m.y, m.z) if is_int else (m.param5, m.param6, m.param7)  # type: ignore[attr-defined]
         sender = (m.get_srcSystem(), m.get_srcComponent())  # type: ignore[attr-defined]
-        key = (sender, m.command, is_int, tuple(float(v) if not math.isnan(v) else "nan" for v in params + extra))  # type: ignore[attr-defined]
+        values = tuple(float(v) if not math.isnan(v) else "nan" for v in params + extra)
+        key = (sender, m.command, is_int, values)  # type: ignore[attr-defined]
         now = self._clock()
         last = self._last_command
         if last is not None and last[0] == key and now - last[1] <= self.config.command_repeat_window_s:
@@ -400,9 +402,10 @@ class GcsServer:
         name = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else str(result)
         self.stats.commands[name] = self.stats.commands.get(name, 0) + 1
         if text and result != mavlink.MAV_RESULT_ACCEPTED:
-            self.statustext(f"cmd {m.command} {name.replace('MAV_RESULT_', '').lower()}: {text}",  # type: ignore[attr-defined]
-                            mavlink.MAV_SEVERITY_WARNING)
-        ack = self._enc.command_ack_encode(m.command, result, 0, int(reason), sender[0], sender[1])  # type: ignore[attr-defined]
+            verdict = name.replace("MAV_RESULT_", "").lower()
+            self.statustext(f"cmd {m.command} {verdict}: {text}", mavlink.MAV_SEVERITY_WARNING)  # type: ignore[attr-defined]
+        ack = self._enc.command_ack_encode(m.command, result, 0, int(reason),  # type: ignore[attr-defined]
+                                           sender[0], sender[1])
         self._last_command = (key, now, ack)
         self._send(ack)
         if result == mavlink.MAV_RESULT_ACCEPTED:
@@ -461,7 +464,8 @@ class GcsServer:
                 return mavlink.MAV_RESULT_DENIED, 0, f"interval {p[1]} is not a number of microseconds"
             return self._set_interval(_whole(p[0]), float(p[1]))
         if command in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = _whole(p[0]) if command == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            mid = (_whole(p[0]) if command == mavlink.MAV_CMD_REQUEST_MESSAGE
+                   else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             return self._request_message(mid)
         if command == mavlink.MAV_CMD_DO_SET_MODE:
             return self._set_mode(p)
@@ -513,8 +517,8 @@ class GcsServer:
     def _request_message(self, mid: int) -> tuple[int, int, str]:
         if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_FTP
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
             uid = self.config.vehicle_id
             self._send(self._enc.autopilot_version_encode(caps, 0x00010000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                           0, 0, uid, [0] * 18))

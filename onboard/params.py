@@ -142,7 +142,8 @@ class ParamTable:
         if spec.type == ParamType.INT32 and value != int(value):
             raise ParamError(spec.name, f"value {value} is not an integer")
         if not spec.minimum <= value <= spec.maximum:
-            raise ParamError(spec.name, f"value {value:g} outside [{spec.minimum:g}, {spec.maximum:g}] {spec.unit}".rstrip())
+            limits = f"[{spec.minimum:g}, {spec.maximum:g}] {spec.unit}".rstrip()
+            raise ParamError(spec.name, f"value {value:g} outside {limits}")
 
 
 def standard_parameters(mission: Mission, vehicle_id: int, failsafe: FailsafeSettings | None = None) -> ParamTable:
@@ -156,27 +157,29 @@ def standard_parameters(mission: Mission, vehicle_id: int, failsafe: FailsafeSet
     t = ParamTable()
     leader = mission.team.leader
     actions = max(a.value for a in FailsafeAction)
-    t.register(ParamSpec("SYSID_THISMAV", ParamType.INT32, vehicle_id, 1, 250, "", "MAVLink system id of this vehicle", True))
-    t.register(ParamSpec("FF_IS_LEADER", ParamType.INT32, int(vehicle_id == leader), 0, 1, "", "1 if this vehicle leads the team", True))
-    t.register(ParamSpec("FF_LEADER_ID", ParamType.INT32, leader, 1, 250, "", "System id of the team leader", True))
-    t.register(ParamSpec("MIS_TAKEOFF_ALT", ParamType.REAL32, mission.takeoff.altitude_m, 0.5, 50.0, "m",
+    i32, f32 = ParamType.INT32, ParamType.REAL32
+    t.register(ParamSpec("SYSID_THISMAV", i32, vehicle_id, 1, 250, "", "MAVLink system id of this vehicle", True))
+    t.register(ParamSpec("FF_IS_LEADER", i32, int(vehicle_id == leader), 0, 1, "", "1 if this vehicle leads", True))
+    t.register(ParamSpec("FF_LEADER_ID", i32, leader, 1, 250, "", "System id of the team leader", True))
+    t.register(ParamSpec("MIS_TAKEOFF_ALT", f32, mission.takeoff.altitude_m, 0.5, 50.0, "m",
                          "Take-off altitude above ground used when NAV_TAKEOFF gives none"))
-    t.register(ParamSpec("FF_CLIMB_TIME", ParamType.REAL32, mission.takeoff.climb_time_s, 0.5, 60.0, "s", "Take-off climb duration"))
-    t.register(ParamSpec("FS_GCS_TIMEOUT", ParamType.REAL32, fs.gcs_loss_timeout_s, 0.5, 60.0, "s",
+    t.register(ParamSpec("FF_CLIMB_TIME", f32, mission.takeoff.climb_time_s, 0.5, 60.0, "s", "Take-off climb duration"))
+    t.register(ParamSpec("FS_GCS_TIMEOUT", f32, fs.gcs_loss_timeout_s, 0.5, 60.0, "s",
                          "No GCS heartbeat for this long means the GCS link is lost"))
-    t.register(ParamSpec("FS_GCS_ACTION", ParamType.INT32, int(fs.gcs_loss_action), 0, actions, "",
+    t.register(ParamSpec("FS_GCS_ACTION", i32, int(fs.gcs_loss_action), 0, actions, "",
                          "GCS link loss: 0 continue, 1 hold, 2 land, 3 hold then land"))
-    t.register(ParamSpec("FS_OBS_ACTION", ParamType.INT32, int(fs.observer_loss_action), 0, actions, "",
+    t.register(ParamSpec("FS_OBS_ACTION", i32, int(fs.observer_loss_action), 0, actions, "",
                          "Observer not converged: 0 continue, 1 hold, 2 land, 3 hold then land"))
-    t.register(ParamSpec("FS_HOLD_LAND_T", ParamType.REAL32, fs.hold_then_land_s, 0.0, 600.0, "s", "Hold time before landing (action 3)"))
-    t.register(ParamSpec("FS_GEOF_ACTION", ParamType.INT32, int(fs.geofence_action), 0, actions, "", "Geofence breach action"))
-    t.register(ParamSpec("FF_LAND_SPEED", ParamType.REAL32, fs.land_speed_m_s, 0.1, 5.0, "m/s", "Landing descent speed"))
+    t.register(ParamSpec("FS_HOLD_LAND_T", f32, fs.hold_then_land_s, 0.0, 600.0, "s",
+                         "Hold time before landing (action 3)"))
+    t.register(ParamSpec("FS_GEOF_ACTION", i32, int(fs.geofence_action), 0, actions, "", "Geofence breach action"))
+    t.register(ParamSpec("FF_LAND_SPEED", f32, fs.land_speed_m_s, 0.1, 5.0, "m/s", "Landing descent speed"))
     gains = mission.controller.indi
     for key, label, unit in (("k_x", "KX", "1/s^2"), ("k_v", "KV", "1/s"), ("k_a", "KA", ""),
                              ("k_xi", "KXI", "1/s^2"), ("k_omega", "KOM", "1/s")):
         values = getattr(gains, key)
         for axis, value in zip("XYZ", values):
-            t.register(ParamSpec(f"IND_{label}_{axis}", ParamType.REAL32, float(value), 0.0, 1.0e4, unit,
+            t.register(ParamSpec(f"IND_{label}_{axis}", f32, float(value), 0.0, 1.0e4, unit,
                                  f"INDI gain {key} along {axis}"))
-    t.register(ParamSpec("IND_FILT_HZ", ParamType.REAL32, gains.filter_cutoff_hz, 1.0, 500.0, "Hz", "INDI filter cut-off"))
+    t.register(ParamSpec("IND_FILT_HZ", f32, gains.filter_cutoff_hz, 1.0, 500.0, "Hz", "INDI filter cut-off"))
     return t
