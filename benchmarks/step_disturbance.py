@@ -10,7 +10,10 @@ mission's sensor noise; at t = 1 s a constant force of ``--force`` newtons
 along ``--axis`` (NED) is switched on and held. The mission's sinusoidal
 f_ext/μ_ext are switched off unless ``--with-sinusoids`` so the step is
 seen alone. Reports the peak deviation from the hover point after the step
-and the deviation 2 s after it, as one flat JSON object plus a one-line summary.
+and the deviation 2 s after it, plus (horizontal steps) the peak a
+time-optimal attitude manoeuvre would leave on a linearised model
+(:func:`time_optimal_peak_estimate`), as one flat JSON object and a one-line
+summary.
 """
 
 from __future__ import annotations
@@ -46,6 +49,37 @@ class HoverReference:
     def sample(self, time_s: float) -> ReferenceSample:
         """The hover point, at rest."""
         return ReferenceSample.hover(time_s, self._p)
+
+
+def time_optimal_peak_estimate(mission: Mission, force_n: float, horizon_s: float = 1.5, h: float = 0.004) -> float:
+    """Smallest peak deviation any controller could reach against the step, on a linearised model (m).
+
+    Pitch axis only: ``ẍ = F/m − g θ``, ``θ̈ = α``, ``α̇ = (α_c − α)/τ_m`` with
+    ``|α_c| ≤ μ_max / J_y``, where μ_max is the pitch moment of front rotors at
+    ω_max and rear rotors at ω_min (collective thrust free). Minimising
+    ``max |x|`` subject to coming to rest is a linear programme (cvxpy). It
+    is an estimate, not a proof: it linearises the tilt and keeps the
+    thrust at hover.
+    """
+    import cvxpy as cp
+
+    v = mission.vehicle
+    arm = v.arm_length_m / np.sqrt(2.0)
+    mu_max = 4.0 * arm * v.thrust_coefficient * 0.5 * (v.rotor_speed_max_rad_s ** 2 - v.rotor_speed_min_rad_s ** 2)
+    alpha_max = mu_max / float(np.asarray(v.inertia_kg_m2)[1])
+    d = force_n / v.mass_kg
+    n = int(round(horizon_s / h))
+    x, vel, th, om, al = (cp.Variable(n + 1) for _ in range(5))
+    ac = cp.Variable(n)
+    peak = cp.Variable()
+    g = 9.80665
+    tau = v.motor_time_constant_s
+    cons = [x[0] == 0, vel[0] == 0, th[0] == 0, om[0] == 0, al[0] == 0, cp.abs(ac) <= alpha_max,
+            x[1:] == x[:-1] + h * vel[:-1], vel[1:] == vel[:-1] + h * (d - g * th[:-1]),
+            th[1:] == th[:-1] + h * om[:-1], om[1:] == om[:-1] + h * al[:-1],
+            al[1:] == al[:-1] + h * (ac - al[:-1]) / tau, vel[n] == 0, om[n] == 0, cp.abs(x) <= peak]
+    cp.Problem(cp.Minimize(peak), cons).solve()
+    return float(peak.value)
 
 
 def step_response(mission: Mission, controller: str, force_n: float, axis: int, with_sinusoids: bool,
@@ -92,13 +126,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     axis = "xyz".index(args.axis)
     res = step_response(mission, args.controller, args.force, axis, args.with_sinusoids)
+    if axis < 2:
+        res["linearised_time_optimal_peak_m"] = time_optimal_peak_estimate(mission, args.force)
     out = {"benchmark": "step_disturbance", "mission": mission.name, "controller": args.controller,
            "force_n": args.force, "axis": args.axis, "with_sinusoids": args.with_sinusoids, **res}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     print(f"step_disturbance {args.controller}: {args.force} N along {args.axis}: peak deviation "
           f"{res['peak_deviation_m'] * 100:.2f} cm at +{res['time_of_peak_s']:.2f} s, "
-          f"{res['deviation_2s_after_m'] * 100:.2f} cm 2 s later")
+          f"{res['deviation_2s_after_m'] * 100:.2f} cm 2 s later"
+          + (f" (time-optimal estimate {res['linearised_time_optimal_peak_m'] * 100:.1f} cm)"
+             if "linearised_time_optimal_peak_m" in res else ""))
     return 0
 
 

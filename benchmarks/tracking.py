@@ -66,13 +66,13 @@ def fly(mission: Mission, controller: str, feedforward: bool, run_in_s: float, d
     return run_tracking(mission, factory, ref, run_in_s + duration_s, start="hover", seed=seed)
 
 
-def plot_fig4(results: dict[str, TrackingResult], t_from: float, path: str) -> None:
-    """The paper's Fig. 4: top, reference and flown paths (x–y); bottom, ‖e_p‖ over time."""
+def plot_fig4(results: dict[str, TrackingResult], t_from: float, path: str, mission: Mission) -> None:
+    """The paper's Fig. 4: reference and flown paths (x–y), ‖e_p‖ over time, and f_ext that drives it."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(8, 9), gridspec_kw={"height_ratios": [3, 2]})
+    fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(8, 11), gridspec_kw={"height_ratios": [3, 2, 1]})
     first = next(iter(results.values()))
     ax0.plot(first.reference_position_ned[:, 1], first.reference_position_ned[:, 0], "k--", lw=1.2,
              label="reference")
@@ -87,11 +87,19 @@ def plot_fig4(results: dict[str, TrackingResult], t_from: float, path: str) -> N
     ax0.set_aspect("equal")
     ax0.legend(loc="best")
     ax0.set_title("Roulette tracking with sinusoidal f_ext, μ_ext and sensor noise")
-    ax1.set_xlabel("time after run-in (s)")
     ax1.set_ylabel("‖e_p‖ (m)")
     ax1.set_yscale("log")
     ax1.grid(True, which="both", alpha=0.3)
     ax1.legend(loc="best")
+    w = first.window(t_from)
+    f = np.array([mission.disturbances.force.value(t) for t in w.time_s])
+    for k, axis in enumerate("xyz"):
+        ax2.plot(w.time_s - t_from, f[:, k], lw=0.9, label=f"f_ext,{axis}")
+    ax2.set_ylabel("f_ext (N)")
+    ax2.set_xlabel("time after run-in (s)")
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(loc="upper right", ncol=3)
+    ax1.sharex(ax2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -148,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
                 runs[name] = fly(mission, ctrl, ff, args.run_in, duration, args.seed)
         if args.no_feedforward:
             runs["INDI, no feed-forward"] = result
-        plot_fig4(runs, args.run_in, args.plot)
+        plot_fig4(runs, args.run_in, args.plot, mission)
     label = args.controller + ("-noff" if args.no_feedforward else "")
     print(f"tracking {label} {args.via}: e_p RMS {metrics['e_p_rms']:.4f} m, max {metrics['e_p_max']:.4f} m, "
           f"ISE {metrics['e_p_ise']:.4f}; e_psi RMS {metrics['e_psi_rms']:.4f} rad, max {metrics['e_psi_max']:.4f} rad; "

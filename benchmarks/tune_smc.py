@@ -8,9 +8,10 @@ Flies the roulette benchmark (same start, run-in, window, noise and
 disturbances as ``benchmarks/tracking.py``) for every combination of the
 surface pole λ (``(s + λ)³``: λ0 = λ³, λ1 = 3λ², λ2 = 3λ), the switching
 gain η, the boundary layer φ and two inner-loop gain sets, and reports the
-best e_p RMS. A candidate counts only if it is also stable with another
-noise seed (e_p RMS below 1 m), so the pick is not a lucky seed at the edge
-of stability. Writes one flat JSON object (the best candidate and its
+best e_p RMS. A candidate counts only if it is also stable (e_p RMS below
+1 m) with another noise seed and with the sinusoidal disturbances switched
+off, so the pick is not a lucky run at the edge of stability (λ = 8 flies
+the disturbed roulette but diverges in calm air). Writes one flat JSON object (the best candidate and its
 figures) and prints a one-line summary.
 """
 
@@ -30,7 +31,7 @@ import numpy as np  # noqa: E402
 
 from benchmarks.inprocess import run_tracking, smc_factory, tracking_metrics  # noqa: E402
 from ffcommon.errors import FormflightError  # noqa: E402
-from ffcommon.mission import Mission, load_mission  # noqa: E402
+from ffcommon.mission import Disturbances, Mission, Sinusoid3, load_mission  # noqa: E402
 from onboard.trajectories import RouletteReference, RunInReference  # noqa: E402
 
 INNER_SETS: dict[str, tuple[list[float], list[float]]] = {
@@ -41,8 +42,11 @@ INNER_SETS: dict[str, tuple[list[float], list[float]]] = {
 
 
 def _score(mission: Mission, lam: float, eta: float, phi: float, inner: str, seed: int | None,
-           run_in: float, duration: float) -> dict[str, float]:
+           run_in: float, duration: float, calm: bool = False) -> dict[str, float]:
     kxi, kom = INNER_SETS[inner]
+    if calm:
+        zero = Sinusoid3(np.zeros(3), np.zeros(3), np.zeros(3))
+        mission = replace(mission, disturbances=Disturbances(zero, zero))
     gains = replace(mission.controller.smc, surface=np.array([lam ** 3, 3 * lam ** 2, 3 * lam]),
                     switching_gain=np.full(3, eta), boundary_layer=phi, k_xi=np.array(kxi), k_omega=np.array(kom))
     m = replace(mission, controller=replace(mission.controller, smc=gains))
@@ -81,8 +85,11 @@ def main(argv: list[str] | None = None) -> int:
         m1 = _score(mission, lam, eta, phi, inner, mission.sim.seed + 1000, args.run_in, duration)
         if not m1["e_p_rms"] < 1.0:
             continue
+        m2 = _score(mission, lam, eta, phi, inner, None, args.run_in, duration, calm=True)
+        if not m2["e_p_rms"] < 1.0:
+            continue
         best = (m0["e_p_rms"], {"lambda": lam, "eta": eta, "phi": phi, "inner": inner, **m0,
-                                "e_p_rms_other_seed": m1["e_p_rms"]})
+                                "e_p_rms_other_seed": m1["e_p_rms"], "e_p_rms_without_disturbances": m2["e_p_rms"]})
     if best is None:
         print("tune_smc.py: no stable candidate", file=sys.stderr)
         return 1
@@ -90,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     Path(args.json).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     b = best[1]
     print(f"tune_smc: best of {tried}: lambda {b['lambda']}, eta {b['eta']}, phi {b['phi']}, {b['inner']}: "
-          f"e_p RMS {b['e_p_rms']:.4f} m (other seed {b['e_p_rms_other_seed']:.4f} m)")
+          f"e_p RMS {b['e_p_rms']:.4f} m (other seed {b['e_p_rms_other_seed']:.4f} m, "
+          f"calm {b['e_p_rms_without_disturbances']:.4f} m)")
     return 0
 
 
