@@ -248,7 +248,8 @@ def _local_search(ctx: _Context, choice: np.ndarray, hard: qp.QpResult,
     return choice, hard
 
 
-def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budget_s: float = 1.0) -> SolveResult:
+def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budget_s: float = 1.0,
+               soft_total_s: float = 1.6) -> SolveResult:
     """Solve ``problem`` in fast mode.
 
     Parameters
@@ -259,6 +260,9 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
         Hard wall-time limit (s).
     search_budget_s
         Wall time (s) the local search may spend on the best rule's plan.
+    soft_total_s
+        The local search also stops this long (s) after the start, so the fast
+        mode answers in about this time even on a loaded machine.
 
     Raises
     ------
@@ -269,7 +273,8 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     SolverTimeoutError
         When the time limit ends the search before any feasible choice.
     """
-    deadline = time.perf_counter() + time_limit_s
+    start = time.perf_counter()
+    deadline = start + time_limit_s
     ctx = _Context(problem)
     ref = qp.solve(ctx.base, time_limit_s=time_limit_s)
     ctx.qp_count += 1
@@ -352,7 +357,8 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
             best, best_rule, best_choice = hard, rule, choice
     if best is not None:
         before = best.cost
-        best_choice, best = _local_search(ctx, best_choice, best, min(deadline, time.perf_counter() + search_budget_s))
+        stop = min(deadline, time.perf_counter() + search_budget_s, start + soft_total_s)
+        best_choice, best = _local_search(ctx, best_choice, best, stop)
         log.append(f"local search {before:.6g} -> {best.cost:.6g}")
     if best is None:
         if time.perf_counter() > deadline:
