@@ -70,7 +70,9 @@ def _on_sigterm(signum: int, frame: object) -> None:
     raise _Terminated()
 
 
-def _die_with_parent() -> None:  # between fork and exec in the child
+def _child_setup() -> None:  # between fork and exec in the child
+    # Ctrl-C reaches the whole process group: the parent alone handles it and stops the children
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
     except (OSError, AttributeError):
@@ -88,7 +90,7 @@ class Children:
         """Start the hover responder of one vehicle."""
         argv = [sys.executable, "-m", "simlink.hover_responder", "--mission", str(mission_path),
                 "--vehicle", str(vehicle_id), "--host", host, "--port", str(port)]
-        self.processes[vehicle_id] = subprocess.Popen(argv, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+        self.processes[vehicle_id] = subprocess.Popen(argv, stdin=subprocess.DEVNULL, preexec_fn=_child_setup)
 
     def cpu_seconds(self) -> float | None:
         """User + system CPU time used so far by all children (s), from ``/proc``; None where unavailable."""

@@ -42,8 +42,10 @@ class Processes:
     def __init__(self) -> None:
         self.procs: list[subprocess.Popen] = []
 
-    def start(self, argv: list[str]) -> subprocess.Popen:
-        p = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    def start(self, argv: list[str], own_group: bool = False) -> subprocess.Popen:
+        """Start ``argv`` (in its own process group and session if ``own_group``, as a shell job is)."""
+        p = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             start_new_session=own_group)
         self.procs.append(p)
         return p
 

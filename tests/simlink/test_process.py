@@ -270,3 +270,18 @@ def test_sigterm_stops_the_demo_closes_the_log_and_leaves_no_orphans(tmp_path: P
     assert not any(_alive(k) for k in kids)
     gt = load_groundtruth(tmp_path / "log")
     assert len(gt.time_s) > 10
+
+
+def test_ctrl_c_to_the_process_group_stops_everything_quietly(tmp_path: Path) -> None:
+    mission = mission_with_port(tmp_path, 20290)
+    with Processes() as procs:
+        sim = procs.start(simlink_argv("--mission", str(mission), "--demo-hover", "--realtime", "--duration", "60",
+                                       "--log", str(tmp_path / "log")), own_group=True)
+        kids = _wait_for_children(sim.pid, 5, 60)
+        time.sleep(1.0)  # children may still be importing: they must ignore the terminal's SIGINT anyway
+        os.killpg(sim.pid, signal.SIGINT)
+        rc, _, err = finish(sim, 30)
+    assert rc == 130, err
+    assert "Traceback" not in err and err.strip().endswith("simlink: interrupted")
+    assert not any(_alive(k) for k in kids)
+    assert (tmp_path / "log" / "summary.json").exists()
