@@ -118,3 +118,35 @@ def convergence_time(times_s: np.ndarray, error: np.ndarray, threshold: float) -
     if above[-1] == worst.size - 1:
         return float("inf")
     return float(times_s[above[-1] + 1])
+
+
+def simulate_asynchronous(graph: CommunicationGraph, config: ObserverConfig, source: ReferenceSource,
+                          duration_s: float, mean_interval_s: float, seed: int,
+                          initial: Callable[[int, float], ReferenceSample]) -> tuple[np.ndarray, np.ndarray]:
+    """Free-running agents on one shared clock, scheduled at random (an overloaded host).
+
+    Events are spaced uniformly at random so that each follower steps on
+    average every ``mean_interval_s``; the stepping follower uses the latest
+    sample of each agent it hears (the leader refreshes its reference with
+    probability 0.3 per event). Returns the event times and the stepping
+    follower's position error at each event.
+    """
+    rng = np.random.default_rng(seed)
+    ids = sorted({v for e in graph.edges for v in e})
+    followers = [i for i in ids if i != graph.leader]
+    observers = {i: LeaderObserver(config, initial(i, 0.0), {j: 1.0 for j in graph.neighbours_heard_by(i)})
+                 for i in followers}
+    latest: dict[int, ReferenceSample] = {graph.leader: source(0.0)}
+    latest.update({i: observers[i].estimate for i in followers})
+    times, errors = [], []
+    t = 0.0
+    while t < duration_s:
+        t += rng.uniform(0.0, 2.0 * mean_interval_s / len(followers))
+        if rng.uniform() < 0.3:
+            latest[graph.leader] = source(t)
+        i = followers[int(rng.integers(len(followers)))]
+        est = observers[i].step(t, {j: latest[j] for j in graph.neighbours_heard_by(i)})
+        latest[i] = est
+        times.append(t)
+        errors.append(float(np.linalg.norm(est.position[0] - source(t).position[0])))
+    return np.array(times), np.array(errors)

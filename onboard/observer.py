@@ -48,15 +48,26 @@ term chatter at the step rate. We use a semi-implicit (backward) Euler step
 on the *local* error, with the neighbours' samples extrapolated to the new
 time t+h and held for the step (they are what the messages carry):
 
-    z    = d (x̂_k + h x̂_{k+1}) − c_k,      c_k = Σ_j a_ij x_k^j(t+h)
+    z    = d x̃_k(t+h) − c_k,              c_k = Σ_j a_ij x_k^j(t+h)
     e⁺ + h d (k1 sig^α(e⁺) + k2 sig^β(e⁺) + ρΔ̂ ∂|e⁺|) ∋ z
     x̂_k⁺ = (e⁺ + c_k) / d
+
+Here x̃(t+h) is the drift-only prediction: the linear chain x̂̇_k = x̂_{k+1}
+is nilpotent and is integrated exactly (Taylor), and the neighbours' samples
+are extrapolated to t+h with the same rule, so a team that agrees stays in
+agreement to O(h⁶) instead of O(h²) (with plain Euler drift the case study
+kept a 1e-5 m bias and the 10-follower line did not settle below 1e-3 m).
+The order above the highest one carried (crackle, ψ⃛) is estimated by
+differencing the last two samples — each neighbour's, and our own last
+step — clipped to ρ·``delta_max`` and used only over horizons up to
+``max_sample_age_s``; without it the one-step exchange delay accumulates
+along multi-hop paths (line of 10: 0.057 m steady error instead of 1e-4 m).
 
 The left-hand side is strictly increasing in e⁺, so the root is unique and
 has the sign of z with |e⁺| ≤ |z|; the sign term makes it a set-valued
 inclusion whose solution is e⁺ = 0 when |z| ≤ h d ρ Δ̂ (the chattering-free
 implicit sliding mode of Acary & Brogliato). Consequently x̂_k⁺ lies between
-the drift prediction x̂_k + h x̂_{k+1} and the neighbours' mean c_k/d: one step
+the drift prediction x̃_k(t+h) and the neighbours' mean c_k/d: one step
 never overshoots, whatever the error or the gains (unconditionally stable;
 shown in ``tests/onboard/test_observer.py`` against explicit Euler). The
 scalar root is found by safeguarded Newton (bracketing, ≤ 60 iterations,
@@ -314,7 +325,8 @@ class LeaderObserver:
         top_before = np.concatenate((self._pos[-1], self._yaw[-1]))
         # the linear (nilpotent) chain x̂̇_k = x̂_{k+1} integrated exactly, with the same
         # Taylor rule the neighbours' samples are extrapolated with
-        pred = extrapolate(self.estimate, time_s, self._own_rate)
+        own_rate = self._own_rate if h <= cfg.max_sample_age_s else None
+        pred = extrapolate(self.estimate, time_s, own_rate)
         pred_p = np.array(pred.position)
         pred_y = np.array(pred.yaw).reshape(YAW_ORDERS, 1)
         if used == 0:
@@ -332,7 +344,8 @@ class LeaderObserver:
             self._adapt(h, np.concatenate((self._err_pos[-1], self._err_yaw[-1])))
         limit = cfg.rho * cfg.delta_max
         top_after = np.concatenate((self._pos[-1], self._yaw[-1]))
-        self._own_rate = np.clip((top_after - top_before) / h, -limit, limit) if used else None
+        fresh = used and h <= cfg.max_sample_age_s
+        self._own_rate = np.clip((top_after - top_before) / h, -limit, limit) if fresh else None
         self.time_s = float(time_s)
         self._filter(h)
         return self.estimate

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.consensus_sim import cold_start, convergence_time, line_graph, simulate
+from benchmarks.consensus_sim import cold_start, convergence_time, line_graph, simulate, simulate_asynchronous
 from benchmarks.standin_reference import standin_plan, standin_source
 from ffcommon.mission import CommunicationGraph, load_mission
 from ffcommon.reference import ReferenceSample
@@ -192,3 +192,13 @@ def test_graph_helpers():
     g = line_graph(3)
     assert isinstance(g, CommunicationGraph)
     assert g.neighbours_heard_by(2) == (1, 3) and g.neighbours_heard_by(4) == (3,)
+
+
+def test_free_running_agents_on_a_busy_host(mission):
+    """Random scheduling on a shared clock: at ~4 ms per agent the figure holds; at 0.3 s per agent
+    (a starved host) the estimate degrades but stays bounded."""
+    src = standin_source(mission)
+    t, err = simulate_asynchronous(mission.graph, mission.observer, src, 6.0, 0.004, 1, cold_start())
+    assert err[t > 2.0].max() < 1e-3
+    t, err = simulate_asynchronous(mission.graph, mission.observer, src, 12.0, 0.3, 2, cold_start())
+    assert np.all(np.isfinite(err)) and err[t > 6.0].max() < 1.0
