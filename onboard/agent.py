@@ -44,8 +44,10 @@ from onboard.zenoh_transport import ConsensusTransport
 
 CONSENSUS_READY_TIMEOUT_S = 20.0
 """Longest wall time an agent waits, before the simulator starts, to hear each of its neighbours once."""
-NEIGHBOUR_WAIT_S = 3.0
-"""Longest wall time a follower waits for a neighbour's previous-step sample (once; then it stops waiting for it)."""
+HELLO_SEQUENCE = 0
+"""Consensus sequence number of the samples an agent publishes before the simulator starts; step k is k + 1."""
+HELLO_TIME_S = -0.5
+"""Timestamp of those hello samples: before any real one, so they are never flown."""
 
 
 @dataclass(frozen=True)
@@ -167,6 +169,9 @@ class Agent:
         self._late: set[int] = set()
         self.stopping = False
         self.neighbour_timeouts = 0
+        self.neighbour_wait_s = 0.5 * mission.sim.lost_timeout_s
+        """Longest wall time a follower waits for a neighbour's previous-step sample; below the
+        simulator's lost time-out, so a dead neighbour never gets this vehicle declared lost."""
         self._warned_not_ready = False
         """Waits for a neighbour's previous-step sample that ran out (each one a loss of determinism)."""
         """Set (e.g. by a signal handler) to end :meth:`run`."""
@@ -282,7 +287,8 @@ class Agent:
         assert self.transport is not None
         previous = self.step_index - 1
         waited_for = tuple(j for j in self.heard_ids if j not in self._late)
-        got = self.transport.wait_for_step(previous, waited_for, NEIGHBOUR_WAIT_S) if previous >= 0 else {}
+        got = (self.transport.wait_for_step(previous + 1, waited_for, self.neighbour_wait_s)
+               if previous >= 0 else {})
         latest = self.transport.latest()
         for j, s in latest.items():
             self.health.heard(j, s.time_s)
@@ -290,11 +296,11 @@ class Agent:
         self.neighbour_timeouts += len(timed_out)
         if timed_out and self.neighbour_timeouts <= 5:
             print(f"agent {self.vehicle_id}: t = {self.now:.3f} s: no step-{previous} sample from {sorted(timed_out)} "
-                  f"within {NEIGHBOUR_WAIT_S:g} s; not waiting for them until they are heard again", flush=True)
+                  f"within {self.neighbour_wait_s:g} s; not waiting for them until they are heard again", flush=True)
         self._late = (self._late | timed_out) - set(got)
         for j in self._late:
             s = latest.get(j)
-            if s is not None and s.time_s < self.now - 1e-9:
+            if s is not None and HELLO_TIME_S < s.time_s < self.now - 1e-9:
                 got[j] = s
         return got
 
@@ -332,9 +338,9 @@ class Agent:
         if self.transport is not None:
             if self.is_leader:
                 own = ref if ref is not None else ReferenceSample.hover(self.now, meas.position_ned)
-                self.transport.publish(self.step_index, own, True)
+                self.transport.publish(self.step_index + 1, own, True)
             elif est is not None:
-                self.transport.publish(self.step_index, est, self.health_status.converged)
+                self.transport.publish(self.step_index + 1, est, self.health_status.converged)
         self.log.record(self.now, int(self.phases.phase), ref, est, meas.position_ned, self.health_status.converged)
         return u, drive != Drive.OFF
 
@@ -372,6 +378,7 @@ class Agent:
                     u, armed = self.step(newest)
                     time_us = int(round(newest.time_s * 1e6))
                     self._hil.sendto(self._actuators.encode(time_us, u, armed), self._sim_addr)
+                    last_rx = time.monotonic()
             elapsed = time.monotonic() - (last_rx if started else first_try)
             if started and elapsed > opts.sim_timeout_s:
                 print(f"agent {self.vehicle_id}: simulator link lost ({elapsed:.1f} s without sensor frames); exiting",
@@ -392,8 +399,8 @@ class Agent:
         """
         if self.transport is None:
             return True
-        self.transport.publish_health(0, HealthStatus(0.0, self.is_leader, "starting", (), 0.0, 0.0))
-        heard = self.transport.neighbour_health()
+        self.transport.publish(HELLO_SEQUENCE, ReferenceSample.hover(HELLO_TIME_S, np.zeros(3)), False)
+        heard = self.transport.samples_at(HELLO_SEQUENCE)
         ready = all(j in heard for j in self.heard_ids)
         if not ready and waited_s > CONSENSUS_READY_TIMEOUT_S:
             if not self._warned_not_ready:

@@ -1,0 +1,67 @@
+"""The paper's case study end to end: ``gcs run`` with simlink, five agents and the GCS as processes.
+
+Asserts the acceptance figures of the case study from the run's metrics, and
+that a second run in lockstep gives the same metrics. Ports 25000-25999.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.onboard._agent_sitl import mission_copy
+
+pytestmark = pytest.mark.slow
+
+WALL_CLOCK_KEYS = {"landed_s", "sim_seconds"}
+"""Metrics that depend on when the GCS noticed something (landing is commanded after the run)."""
+
+
+def _run(tmp_path: Path, mission: Path, name: str) -> dict:
+    out = tmp_path / name
+    proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "run", str(mission), "--out", str(out)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
+    return json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
+    tmp = tmp_path_factory.mktemp("case_study")
+    mission = mission_copy(tmp, "case_study.toml", 25000)
+    return _run(tmp, mission, "run1"), _run(tmp, mission, "run2"), tmp
+
+
+def test_case_study_meets_the_paper(runs: tuple[dict, dict, Path]) -> None:
+    m, _, tmp = runs
+    assert m["formation_error_m"] <= 1e-3, m["formation_error_m"]
+    assert m["collisions"] == 0
+    assert m["min_obstacle_clearance_m"] > 0.0
+    assert m["min_vehicle_separation_m"] > 1.0
+    assert m["reconstruction_error_m"] < 1e-3
+    assert m["reconstruction_time_s"] <= 2.0
+    assert m["all_in_target"] is True
+    assert m["leader_e_p_rms"] <= 0.0372
+    assert m["lost_vehicles"] == []
+    report = tmp / "run1" / "report"
+    for name in ("index.html", "fig5_formation.png", "fig6_mission.png", "reconstruction_error.png",
+                 "formation_and_clearance.png"):
+        assert (report / name).stat().st_size > 1000, name
+    tlogs = sorted((tmp / "run1" / "tlogs").glob("vehicle_*.tlog"))
+    assert len(tlogs) == 5 and all(t.stat().st_size > 10000 for t in tlogs)
+
+
+def test_lockstep_runs_repeat_exactly(runs: tuple[dict, dict, Path]) -> None:
+    a, b, _ = runs
+    keys = sorted(set(a) - WALL_CLOCK_KEYS)
+    assert keys == sorted(set(b) - WALL_CLOCK_KEYS)
+    for k in keys:
+        if isinstance(a[k], float):
+            assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-12), k
+        else:
+            assert a[k] == b[k], k
