@@ -26,8 +26,7 @@ from ffcommon.measurement import Measurement
 from ffcommon.mission import Mission
 from ffcommon.quaternion import to_rotation_matrix
 from ffcommon.reference import ReferenceSample
-from onboard.indi import IndiController
-from onboard.smc import SmcController
+from onboard.controllers import make_controller
 from onboard.trajectories import ReferenceSource
 from simlink.world import World
 
@@ -48,22 +47,11 @@ ControllerFactory = Callable[[Mission], TrackingController]
 """Builds a fresh controller for a mission (vehicle, gains, control rate)."""
 
 
-def pose_latency(mission: Mission) -> float:
-    """The pose latency the simulator applies (s): ``sensors.pose_latency_s`` rounded to whole control periods."""
-    h = mission.sim.control_period_s
-    return round(mission.sensors.pose_latency_s / h) * h
-
-
 def indi_factory(feedforward: bool | None = None) -> ControllerFactory:
     """Factory of :class:`IndiController` with the mission's gains (``feedforward`` overrides the gain file)."""
 
     def make(mission: Mission) -> TrackingController:
-        gains = mission.controller.indi
-        if feedforward is not None:
-            from dataclasses import replace
-            gains = replace(gains, feedforward=feedforward)
-        return IndiController(mission.vehicle, gains, mission.sim.control_rate_hz,
-                              pose_latency_s=pose_latency(mission))
+        return make_controller(mission, "indi", feedforward)
 
     return make
 
@@ -72,8 +60,7 @@ def smc_factory() -> ControllerFactory:
     """Factory of :class:`SmcController` with the mission's gains."""
 
     def make(mission: Mission) -> TrackingController:
-        return SmcController(mission.vehicle, mission.controller.smc, mission.sim.control_rate_hz,
-                             pose_latency_s=pose_latency(mission))
+        return make_controller(mission, "smc")
 
     return make
 

@@ -186,3 +186,19 @@ def test_gains_come_from_the_mission_file(tmp_path: Path) -> None:
     typo.write_text(text.replace("motor_speed_gain", "motor_sped_gain"), encoding="utf-8")
     with pytest.raises(MissionError, match="motor_sped_gain"):
         load_mission(typo)
+
+
+def test_make_controller_builds_the_missions_controller_with_its_latency() -> None:
+    from onboard.controllers import make_controller, pose_latency
+    from onboard.smc import SmcController
+
+    m = load_mission(MISSION)
+    c = make_controller(m)
+    assert isinstance(c, IndiController) and c.gains.feedforward
+    assert c.pose_latency_s == pytest.approx(0.004) == pytest.approx(pose_latency(m))
+    assert make_controller(m, feedforward=False).gains.feedforward is False
+    assert isinstance(make_controller(m, "smc"), SmcController)
+    with pytest.raises(ControllerInputError, match="kind"):
+        make_controller(m, "pid")
+    with pytest.raises(ControllerInputError, match="feedforward"):
+        make_controller(m, "smc", feedforward=False)
