@@ -28,7 +28,7 @@ if __package__ in (None, ""):
 
 from ffcommon.errors import FormflightError  # noqa: E402
 from ffcommon.mission import load_mission  # noqa: E402
-from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner  # noqa: E402
+from groundstation.planner import plan_phase  # noqa: E402
 from groundstation.planner.errors import PlannerError, SolverTimeoutError  # noqa: E402
 
 
@@ -39,13 +39,12 @@ def _finite(x: float) -> float | None:
 def run(mission_path: str, phase: str, mode: str, solver: str | None, time_limit_s: float | None) -> dict:
     """Plan once and return the flat result record."""
     mission = load_mission(mission_path)
-    planner = FormationPhasePlanner(mission) if phase == "formation" else MissionPhasePlanner(mission)
     record: dict = {"mission": mission.name, "phase": phase, "mode": mode,
                     "solver": solver or (mission.planner.solver if mode == "exact" else "Clarabel"),
                     "load_1min": os.getloadavg()[0], "cpus": os.cpu_count()}
     t0 = time.perf_counter()
     try:
-        plan = planner.plan(mode=mode, solver=solver, time_limit_s=time_limit_s)
+        plan = plan_phase(mission, phase, mode=mode, solver=solver, time_limit_s=time_limit_s)
     except PlannerError as exc:
         record.update({"wall_s": time.perf_counter() - t0, "certified": False, "error": exc.reason,
                        "message": str(exc), "cost": None,
@@ -77,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         rec = run(args.mission, args.phase, args.mode, args.solver, args.time_limit)
-    except FormflightError as exc:
+    except (FormflightError, ValueError) as exc:  # bad mission file, or a mission without that phase
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.json:

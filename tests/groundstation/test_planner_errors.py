@@ -106,3 +106,12 @@ def test_benchmark_script_writes_one_flat_json(tmp_path: Path) -> None:
         assert key in rec
     assert all(not isinstance(v, (dict, list)) for v in rec.values())
     assert rec["certified"] is True and rec["min_pair_separation_m"] >= 1.2 - 1e-9
+
+
+def test_plan_phase_rejects_unknown_phase_and_missing_phase() -> None:
+    from groundstation.planner import plan_phase
+
+    with pytest.raises(ValueError, match="unknown phase"):
+        plan_phase(load_mission(CASE), "landing")
+    with pytest.raises(ValueError, match="no formation_phase"):
+        plan_phase(load_mission(ROOT / "missions" / "roulette.toml"), "formation")
