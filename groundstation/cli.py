@@ -135,7 +135,7 @@ def keys(mission_path: str, out_dir: str | None, force: bool) -> None:
 # dispatch / run
 # --------------------------------------------------------------------------------------------
 def fly(mission: Mission, files, tlog_dir: Path | None, check=lambda: None, timeout_s: float = 600.0,
-        start_simulator=None):
+        start_simulator=None, connect_timeout_s: float = 60.0):
     """Connect, upload, take off, fly both phases, hover at the target, land. Returns FlightTimes.
 
     With ``start_simulator`` (a SITL run) the whole timeline is scheduled in
@@ -145,7 +145,8 @@ def fly(mission: Mission, files, tlog_dir: Path | None, check=lambda: None, time
     """
     from groundstation.mission_control import MissionControl
 
-    mc = MissionControl.connect(mission, tlog_dir, _say, check=check, require_sensors=start_simulator is None)
+    mc = MissionControl.connect(mission, tlog_dir, _say, check=check, require_sensors=start_simulator is None,
+                                timeout_s=connect_timeout_s)
     try:
         n_files = len(files.formation) + len(files.mission)
         with click.progressbar(length=n_files, label="gcs: uploading trajectories", file=sys.stderr) as bar:
@@ -170,7 +171,9 @@ def fly(mission: Mission, files, tlog_dir: Path | None, check=lambda: None, time
 @click.argument("mission_path", metavar="MISSION", type=click.Path(dir_okay=False))
 @click.option("--plan", "plan_dir", required=True, type=click.Path(file_okay=False), help="Plan directory from 'gcs plan'.")
 @click.option("--tlogs", "tlog_dir", type=click.Path(file_okay=False), default="tlogs", show_default=True)
-def dispatch(mission_path: str, plan_dir: str, tlog_dir: str) -> None:
+@click.option("--connect-timeout", type=click.FloatRange(min=0.1), default=30.0, show_default=True,
+              help="Seconds to wait for every vehicle's heartbeat and telemetry.")
+def dispatch(mission_path: str, plan_dir: str, tlog_dir: str, connect_timeout: float) -> None:
     """Upload a plan to running agents and fly it (formation, mission, land)."""
     from groundstation.errors import GroundStationError
     from groundstation.mission_control import MissionFailed
@@ -182,7 +185,7 @@ def dispatch(mission_path: str, plan_dir: str, tlog_dir: str) -> None:
     except PlanDirectoryError as exc:
         _fail(str(exc), EXIT_BAD_INPUT)
     try:
-        fly(mission, files, Path(tlog_dir))
+        fly(mission, files, Path(tlog_dir), connect_timeout_s=connect_timeout)
     except MissionFailed as exc:
         _fail(str(exc), EXIT_FAILED, "check the agents' output; 'gcs land MISSION --all' brings everyone down")
     except GroundStationError as exc:
