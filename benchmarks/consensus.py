@@ -13,7 +13,7 @@ The same graph is also run in-process (ideal links) for comparison.
 Writes one flat JSON object and prints a one-line summary. Keys:
 ``agents``, ``clock``, ``period_s``, ``duration_s``, ``convergence_time_s``
 (position error of every follower below 1e-3 m for good, over zenoh),
-``steady_error_m`` (largest position error over the second half of the run), ``latency_p50_ms``,
+``steady_error_m`` (largest position error over the last 2 s of the run), ``latency_p50_ms``,
 ``latency_p99_ms``, ``latency_max_ms`` (put → subscriber callback between
 processes on loopback, same host clock), ``message_rate_hz`` (samples put per
 second per agent), ``received_rate_hz`` (valid samples received per second
@@ -77,7 +77,7 @@ def measure(mission_path: Path, agents: int, clock: str, duration_s: float, peri
         err = np.array([np.linalg.norm(v[:3] - source(tt).position[0]) for tt, v in zip(t, lg.values[ok])])
         tc = convergence_time(t, err, 1e-3)
         conv.append(tc)
-        steady.append(float(err[t >= duration_s / 2].max()))
+        steady.append(float(err[t >= duration_s - 2.0].max()))
     lat = np.concatenate([logs[i].latencies_ms for i in team.ids if logs[i].latencies_ms.size])
     wall = max(logs[i].meta["wall_s"] for i in team.ids)
     drops: dict[str, int] = {}
@@ -101,7 +101,7 @@ def measure(mission_path: Path, agents: int, clock: str, duration_s: float, peri
     ref = simulate(graph, mission.observer, source, 0.0, duration_s, period_s, cold_start())
     out["inprocess_convergence_time_s"] = convergence_time(ref.times_s, ref.position_error[:, :, 0], 1e-3)
     out["inprocess_yaw_time_s"] = convergence_time(ref.times_s, ref.yaw_error[:, :, 0], 1e-3)
-    out["inprocess_steady_error_m"] = float(ref.position_error[ref.times_s >= duration_s / 2, :, 0].max())
+    out["inprocess_steady_error_m"] = float(ref.position_error[ref.times_s >= duration_s - 2.0, :, 0].max())
     # per derivative order: a cold start while the leader moves (t0 = 5 s), so every order starts wrong
     moving = simulate(graph, mission.observer, source, 5.0, duration_s, period_s, cold_start())
     for d in range(5):
