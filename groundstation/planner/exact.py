@@ -26,7 +26,6 @@ import time
 import warnings
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
@@ -212,6 +211,8 @@ def _solver_options(solver: str, time_limit_s: float, rel_gap: float) -> dict:
 
 def _solve_cvxpy(problem: PlanningProblem, miqp: Miqp, solver: str, time_limit_s: float,
                  rel_gap: float) -> SolveResult:
+    import cvxpy as cp  # imported here: it costs about a second and the default path does not need it
+
     base = miqp.base
     x = cp.Variable(problem.n_vars)
     lfac = cost_factor(problem) * np.sqrt(base.cost_scale)
@@ -276,9 +277,17 @@ def solve_exact(problem: PlanningProblem, solver: str = "SCIP", time_limit_s: fl
         Numerical failure.
     """
     solver = solver.upper()
-    installed = tuple(cp.installed_solvers())
-    if solver not in MIQP_SOLVERS or solver not in installed:
-        raise SolverUnavailableError(solver, tuple(s for s in installed if s in MIQP_SOLVERS))
+    if solver == "SCIP":
+        try:
+            import pyscipopt  # noqa: F401
+        except ImportError:
+            raise SolverUnavailableError(solver, ()) from None
+    else:
+        import cvxpy as cp
+
+        installed = tuple(cp.installed_solvers())
+        if solver not in MIQP_SOLVERS or solver not in installed:
+            raise SolverUnavailableError(solver, tuple(s for s in installed if s in MIQP_SOLVERS) + ("SCIP",))
     miqp = build_miqp(problem)
     if solver == "SCIP":
         return _solve_scip(problem, miqp, time_limit_s, rel_gap, incumbent)

@@ -179,7 +179,7 @@ def _sample_choice(ctx: _Context, tracks: dict[int, np.ndarray], times: np.ndarr
     return out
 
 
-def _pair_rule_choices(ctx: _Context, rule: str, x_ref: np.ndarray, times: np.ndarray, tracks: dict[int, np.ndarray],
+def _pair_rule_choices(ctx: _Context, rule: str, times: np.ndarray, tracks: dict[int, np.ndarray],
                        conflict: np.ndarray) -> dict[int, int]:
     """Options for the conflicting pair groups under a deconfliction rule."""
     out: dict[int, int] = {}
@@ -317,7 +317,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
             break
         choice = base_choice.copy()
         if rule in ("pass_right", "layers"):
-            for g, o in _pair_rule_choices(ctx, rule, ref.x, times, tracks, conflict).items():
+            for g, o in _pair_rule_choices(ctx, rule, times, tracks, conflict).items():
                 choice[g] = o
         weight = 1e3 * max(ref.cost * scale, 1e-6)
         feasible = None
