@@ -296,8 +296,8 @@ class LeaderObserver:
         neighbours
             Latest sample from each heard agent (leader: its reference; follower:
             its estimate), any timestamps: each is extrapolated to ``time_s``.
-            Ids not in :attr:`weights` and samples older than
-            ``config.max_sample_age_s`` are ignored.
+            Ids not in :attr:`weights` and samples more than
+            ``config.max_sample_age_s`` away from ``time_s`` are ignored.
 
         Returns
         -------
@@ -314,7 +314,7 @@ class LeaderObserver:
         used = 0
         for j, sample in neighbours.items():
             w = self.weights.get(j)
-            if w is None or time_s - sample.time_s > cfg.max_sample_age_s:
+            if w is None or abs(time_s - sample.time_s) > cfg.max_sample_age_s:
                 continue
             s = extrapolate(sample, time_s, self._top_rate(j, sample))
             target_p += w * np.asarray(s.position, dtype=float)
