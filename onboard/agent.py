@@ -35,7 +35,7 @@ from ffcommon.trajfile import TrajectoryFile
 from onboard.errors import AgentError
 from onboard.gcs_server import GcsServer, ServerConfig, VehicleState
 from onboard.health import HealthMonitor, HealthStatus
-from onboard.indi import IndiController
+from onboard.controllers import make_controller
 from onboard.observer import LeaderObserver
 from onboard.params import standard_parameters
 from onboard.phases import CommandResult, Drive, FailsafeAction, FailsafeSettings, Phase, PhaseMachine
@@ -148,13 +148,7 @@ class Agent:
                                          geofence_max_m=tuple(fence_max))
         offset = np.concatenate((member.formation_offset_m, [member.formation_offset_yaw_rad]))
         self.phases = PhaseMachine(vehicle_id, self.is_leader, offset, mission.takeoff.climb_time_s, self.failsafe)
-        if options.controller == "smc":
-            from onboard.smc import SmcController  # the baseline, only when asked for
-
-            self.controller: IndiController = SmcController(
-                mission.vehicle, mission.controller.smc, mission.sim.control_rate_hz)
-        else:
-            self.controller = IndiController(mission.vehicle, mission.controller.indi, mission.sim.control_rate_hz)
+        self.controller = make_controller(mission, options.controller)
         self._warm_up()
         self.params = standard_parameters(mission, vehicle_id, self.failsafe)
         self.params_changed = False
@@ -205,7 +199,7 @@ class Agent:
                             rotor_speeds_rad_s=np.full(4, v.hover_rotor_speed_rad_s))
         self.controller.reset(hover)
         self.controller.update(hover, ReferenceSample.hover(0.0, hover.position_ned))
-        self.controller = type(self.controller)(v, self.controller.gains, self.mission.sim.control_rate_hz)
+        self.controller = make_controller(self.mission, self.options.controller)
 
     # -- AgentPort -------------------------------------------------------------------------------
     def vehicle_state(self) -> VehicleState:
