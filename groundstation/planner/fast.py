@@ -321,7 +321,9 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
                 choice[g] = o
         weight = 1e3 * max(ref.cost * scale, 1e-6)
         feasible = None
-        for _ in range(8):
+        tried = np.zeros(ctx.pad_valid.shape, dtype=bool)
+        tried[np.arange(len(choice)), choice] = True
+        for _ in range(12):
             if time.perf_counter() > deadline:
                 break
             res = ctx.solve_assignment(choice, weight, deadline)
@@ -331,10 +333,23 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
             if not np.any(bad):
                 feasible = res
                 break
-            new_best, _ = ctx.best_options(res.x)
+            marg = option_margins(ctx.rows, res.x, ctx.n_options)
+            padded = np.where(ctx.pad_valid, marg[ctx.pad_index], -np.inf)
+            new_best = np.argmax(padded, axis=1)
             changed = bad & (new_best != choice)
+            if not np.any(changed):
+                # Stuck: the slack solution still prefers the options it was given. Move every stuck
+                # disjunction to its best option not tried yet (what branching on it would do).
+                untried = np.where(tried, -np.inf, padded)
+                alt = np.argmax(untried, axis=1)
+                changed = bad & np.isfinite(untried[np.arange(len(alt)), alt])
+                new_best = alt
+            else:
+                weight *= 10.0
+            if not np.any(changed):
+                break
             choice[changed] = new_best[changed]
-            weight *= 10.0
+            tried[np.nonzero(changed)[0], new_best[changed]] = True
         if feasible is None:
             log.append(f"{rule}: no feasible choice")
             continue

@@ -36,8 +36,8 @@ def test_error_hierarchy() -> None:
 
 
 def test_waypoint_inside_the_grown_obstacle(tmp_path: Path) -> None:
-    # (19, 4) is clear of the bare wall (x 14..16) for one vehicle, but the formation box reaches it.
-    mission = load_mission(_variant(tmp_path, "position_m = [22.0, 4.0, -4.0]", "position_m = [19.0, 4.0, -4.0]"))
+    # (19, 1) is clear of the bare wall (x 14..16) for one vehicle, but the formation box reaches it.
+    mission = load_mission(_variant(tmp_path, "position_m = [22.0, 4.0, -4.0]", "position_m = [19.0, 1.0, -4.0]"))
     with pytest.raises(WaypointInObstacleError) as err:
         MissionPhasePlanner(mission).plan()
     assert err.value.where == "mission_phase.waypoint[1]"
@@ -79,7 +79,7 @@ def test_time_too_short_found_by_the_certificate(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_benchmark_script_reports_a_user_error_without_traceback(tmp_path: Path) -> None:
-    bad = _variant(tmp_path, "position_m = [22.0, 4.0, -4.0]", "position_m = [19.0, 4.0, -4.0]")
+    bad = _variant(tmp_path, "position_m = [22.0, 4.0, -4.0]", "position_m = [19.0, 1.0, -4.0]")
     out = tmp_path / "r.json"
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "planning.py"), "--mission", str(bad),
                            "--phase", "mission", "--json", str(out)], capture_output=True, text=True, timeout=300)
