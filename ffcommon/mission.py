@@ -9,6 +9,7 @@ NED (z down) unless a field says otherwise. The layout is documented in
 
 from __future__ import annotations
 
+import ipaddress
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,6 +142,9 @@ class TeamMember:
     """UDP port of the agent's MAVLink server toward the GCS (agent listens)."""
     zenoh_port: int
     """TCP port of the agent's zenoh listener."""
+    host: str = "127.0.0.1"
+    """IP address of this vehicle's computer: its zenoh listener, its MAVLink server toward the GCS and
+    the source of its HIL traffic (default: ``team.host``)."""
 
 
 @dataclass(frozen=True)
@@ -152,7 +156,13 @@ class Team:
     members: tuple[TeamMember, ...]
     """All vehicles, leader included, in file order."""
     host: str
-    """Host (IP) on which simlink, agents and GCS meet by default."""
+    """Host (IP) on which simlink, agents and GCS meet by default: simlink's HIL endpoint, and every
+    vehicle's address unless its ``[[team.vehicle]]`` gives its own ``host``."""
+
+    @property
+    def hosts(self) -> tuple[str, ...]:
+        """Every distinct address of the team: ``host`` first, then the vehicles' own, in file order."""
+        return tuple(dict.fromkeys((self.host, *(m.host for m in self.members))))
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -599,6 +609,16 @@ def _parse_vehicle(t: TableReader) -> VehicleParams:
     return v
 
 
+def _ip_address(t: TableReader, key: str, default: str) -> str:
+    """An IPv4/IPv6 address literal (certificates name agents by IP), or ``default``."""
+    text = t.str(key, default)
+    try:
+        ipaddress.ip_address(text)
+    except ValueError:
+        raise t.error(key, f"{text!r} is not an IP address (write e.g. \"10.0.0.2\")") from None
+    return text
+
+
 def _parse_team(t: TableReader) -> Team:
     leader = t.int("leader", minimum=1, maximum=250)
     host = t.str("host", "127.0.0.1")
@@ -618,6 +638,7 @@ def _parse_team(t: TableReader) -> Team:
             hil_port=vt.int("hil_port", hil_base + vid, minimum=1024, maximum=65535),
             gcs_port=vt.int("gcs_port", gcs_base + vid, minimum=1024, maximum=65535),
             zenoh_port=vt.int("zenoh_port", zenoh_base + vid, minimum=1024, maximum=65535),
+            host=_ip_address(vt, "host", host),
         )
         if m.initial_position_m[2] > 0.0:
             raise vt.error("initial_position_m", f"z = {m.initial_position_m[2]} is below the ground (NED: z ≤ 0)")

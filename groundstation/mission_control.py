@@ -90,7 +90,7 @@ class MissionControl:
                 tlog = Path(tlog_dir) / f"vehicle_{vid}.tlog" if tlog_dir is not None else None
                 if tlog is not None:
                     tlog.parent.mkdir(parents=True, exist_ok=True)
-                links[vid] = VehicleLink(vid, host or mission.team.host, m.gcs_port,
+                links[vid] = VehicleLink(vid, host or m.host, m.gcs_port,
                                          key=gcs_signing_key(mission, vid), tlog=tlog)
             mc = cls(mission, links, say, check)
             mc._wait(lambda: all(l.telemetry.heartbeat_at_s > -math.inf for l in links.values()), timeout_s,

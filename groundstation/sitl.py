@@ -66,7 +66,7 @@ def ensure_keys(mission: Mission) -> list[str]:
         made.append(f"MAVLink signing keys in {store}")
     folder = zenoh_folder(store)
     if len(ids) > 1 and not all((folder / f"agent_{v}" / "cert.pem").exists() for v in ids):
-        generate_zenoh_credentials(store, ids, hosts=(mission.team.host,), force=True)
+        generate_zenoh_credentials(store, ids, hosts=mission.team.hosts, force=True)
         made.append(f"zenoh CA and agent certificates in {folder}")
     return made
 

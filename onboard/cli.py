@@ -35,7 +35,7 @@ def _host_port(value: str | None, default_host: str, default_port: int) -> tuple
               help="Simulator HIL endpoint (default: the mission's team host and this vehicle's hil_port).")
 @click.option("--gcs-port", type=click.IntRange(1, 65535), default=None,
               help="UDP port of the MAVLink server toward the GCS (default: the mission's gcs_port).")
-@click.option("--gcs-host", default=None, help="Address the MAVLink server binds (default: the mission's team host).")
+@click.option("--gcs-host", default=None, help="Address the MAVLink server binds (default: this vehicle's host, else the team host).")
 @click.option("--no-signing", is_flag=True, help="Serve an unsigned GCS link whatever the mission says.")
 @click.option("--controller", type=click.Choice(["indi", "smc"]), default=None,
               help="Tracking controller (default: the mission's controller.kind).")
@@ -65,7 +65,7 @@ def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | No
         sim_host, sim_port = _host_port(sim, mission.team.host, member.hil_port)
         staging_dir = Path(staging) if staging else Path(tempfile.gettempdir()) / f"formflight-{mission.name}-v{vehicle_id}"
         options = AgentOptions(
-            sim_host=sim_host, sim_port=sim_port, gcs_host=gcs_host or mission.team.host,
+            sim_host=sim_host, sim_port=sim_port, gcs_host=gcs_host or member.host,
             gcs_port=gcs_port or member.gcs_port, signing=mission.security.signing and not no_signing,
             staging_dir=staging_dir, log_dir=Path(log_dir) if log_dir else None,
             controller=controller or mission.controller.kind, zenoh=not no_zenoh, zenoh_auth=zenoh_auth,

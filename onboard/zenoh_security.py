@@ -80,7 +80,8 @@ def agent_zid(mission_name: str, vehicle_id: int) -> str:
 def endpoint(team: Team, vehicle_id: int, auth: Auth, host: str | None = None) -> str:
     """The listening endpoint of agent ``vehicle_id`` (``tls/host:port`` or ``tcp/host:port``)."""
     proto = "tls" if auth == "mtls" else "tcp"
-    return f"{proto}/{host or team.host}:{team.member(vehicle_id).zenoh_port}"
+    member = team.member(vehicle_id)
+    return f"{proto}/{host or member.host}:{member.zenoh_port}"
 
 
 def dialled_agents(graph: CommunicationGraph, vehicle_id: int) -> tuple[int, ...]:
