@@ -38,6 +38,7 @@ from ffcommon.mission import Mission, Team, load_mission
 from simlink.errors import SimError
 from simlink.groundtruth import GroundTruthLog
 from simlink.hil import EndpointError, HilEndpoint, parse_endpoint
+from simlink.hover_responder import warm_up
 from simlink.lockstep import (LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError,
                               run, wait_for_hello)
 from simlink.world import World
@@ -56,6 +57,8 @@ EXIT_TERMINATED = 143
 """SIGTERM (the log is still closed and the children stopped)."""
 
 _PR_SET_PDEATHSIG = 1
+_START_TIMEOUT_S = 60.0
+_DEMO_START_TIMEOUT_S = 600.0
 
 
 class UsageError(SimError, ValueError):
@@ -187,7 +190,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--hil-base-port", type=int, help="vehicle i's HIL port becomes BASE + i")
     ap.add_argument("--monitor", action="append", default=[], metavar="HOST:PORT",
                     help="also send heartbeats and 10 Hz HIL_STATE_QUATERNION here (e.g. MAVSDK udpin); repeatable")
-    ap.add_argument("--start-timeout", type=float, default=60.0, help="wall s to wait for every agent's hello")
+    ap.add_argument("--start-timeout", type=float,
+                    help="wall s to wait for every agent's hello (default 60, with --demo-hover 600)")
     ap.add_argument("--lost-timeout", type=float,
                     help="wall s before a silent vehicle is lost (default: sim.lost_timeout_s)")
     ap.add_argument("--json", type=Path, help="write the run summary as one flat JSON object")
@@ -272,9 +276,12 @@ def execute(args: argparse.Namespace) -> int:
         monitors = [parse_endpoint(m) for m in args.monitor]
     except ValueError as exc:
         raise UsageError(f"--monitor: {exc}") from None
+    # our own children are watched (a dead one stops the run), so they may take long to start
+    # (a fresh clone compiles its numba kernels first)
+    start_timeout = args.start_timeout or (_DEMO_START_TIMEOUT_S if args.demo_hover else _START_TIMEOUT_S)
     settings = LoopSettings(duration_s=args.duration or mission.sim.duration_s, mode=args.mode,
                             lost_timeout_s=args.lost_timeout or mission.sim.lost_timeout_s,
-                            start_timeout_s=args.start_timeout)
+                            start_timeout_s=start_timeout)
     world = World(mission, ids, seed=args.seed)
     children = Children()
     log = None
@@ -285,6 +292,7 @@ def execute(args: argparse.Namespace) -> int:
             alt = mission.takeoff.altitude_m
             meter = _HoverMeter(world, mission, alt, min(mission.takeoff.climb_time_s + mission.takeoff.settle_time_s,
                                                          0.5 * settings.duration_s))
+            warm_up(mission.vehicle)
             for v in ids:
                 children.start(args.mission, v, host, ports[v])
         if args.log is not None:

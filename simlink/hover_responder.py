@@ -119,9 +119,7 @@ class HoverController:
             [g.yaw_natural_rad_s, g.yaw_moment_limit_nm],
         ])
         self._memory = np.array([0.0, 0.0, 0.0, np.nan])
-        # compile (or load from numba's cache) now, not on the first period
-        _hover_law(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                   self._memory.copy(), self._params)
+        # compile (or load from numba's cache) the process path now, not on the first period
         warm = np.zeros(21)
         warm[13] = 1.0
         _hover_from_sample(warm, self._memory.copy(), self._params)
@@ -236,6 +234,13 @@ class ResponderStats:
     """Process CPU time (user + system) from the warm-up-th command to the end (s); NaN if too few."""
     wall_s: float
     """Wall time over the same span (s), the final idle wait included."""
+
+
+def warm_up(vehicle: VehicleParams) -> None:
+    """Compile the responder's kernels into numba's on-disk cache (a parent calls this once before
+    starting many responders, which then load instead of each compiling)."""
+    HoverController(vehicle, HoverPlan((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), 1.0))
+    SensorDatagramDecoder()
 
 
 def _die_with_parent() -> None:
