@@ -13,6 +13,7 @@ from ffcommon.polynomial import PiecewisePolynomial
 from groundstation.planner.certificate import certify
 from groundstation.planner.checks import grow_obstacles
 from groundstation.planner.model import PlanningProblem, VehicleTask
+from tests.groundstation.planner_dense_check import dense
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 
@@ -108,3 +109,25 @@ def test_too_fast_rest_to_rest_breaks_thrust_and_tilt(vehicle) -> None:  # noqa:
     kinds = {v.kind for v in cert.violations}
     assert "thrust_max" in kinds and "tilt" in kinds
     assert cert.max_thrust_n > vehicle.max_total_thrust_n
+
+
+def test_bounds_bracket_dense_values_on_random_curves(vehicle) -> None:  # noqa: ANN001
+    rng = np.random.default_rng(11)
+    obs = box("b", [1.0, 1.0, -10.0], [2.0, 2.0, 0.0])
+    prob = problem(vehicle, 2, (obs,), duration=6.0, h=0.2)
+    grow = np.abs(obs.normals) @ prob.box_half_extent_m
+    for _ in range(12):
+        curves = []
+        for _v in range(2):
+            pts = np.stack([rng.uniform(-2, 5, 11), rng.uniform(-2, 4, 11), np.full(11, -4.0)], axis=1)
+            curves.append(PiecewisePolynomial(0.0, np.array([6.0]), np.concatenate([pts.T, np.zeros((1, 11))])[None]))
+        cert = certify(prob, curves)
+        (_, d0), (_, d1) = dense(curves[0]), dense(curves[1])
+        p, q = d0[:, 0, :3], d1[:, 0, :3]
+        clear = min(float(np.min(np.max(x @ obs.normals.T - obs.offsets - grow, axis=1))) for x in (p, q))
+        sep = float(np.min(np.max(np.abs(p - q), axis=1)))
+        assert cert.min_obstacle_clearance_m <= clear + 1e-12 and clear - cert.min_obstacle_clearance_m < 2e-3
+        assert cert.min_pair_separation_m <= sep + 1e-12 and sep - cert.min_pair_separation_m < 2e-3
+        # soundness: a curve that visibly breaks a limit is never passed
+        if clear < prob.margin_m or float(np.min(np.max(np.abs(p - q) - prob.separation_m, axis=1))) < 0.0:
+            assert not cert.passed

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -133,3 +134,15 @@ def test_team10_both_phases_are_safe_at_1ms() -> None:
     assert_dense_safe(mission, plan)
     plan = MissionPhasePlanner(mission).plan(mode="fast", time_limit_s=60.0)
     assert_dense_safe(mission, plan)
+
+
+def test_several_intervals_plan_continuous_to_snap_and_safe(case_study) -> None:  # noqa: ANN001
+    mission = dataclasses.replace(case_study, formation=dataclasses.replace(case_study.formation, intervals=3),
+                                  planner=dataclasses.replace(case_study.planner, mission_intervals=6))
+    for plan in (FormationPhasePlanner(mission).plan(mode="fast"), MissionPhasePlanner(mission).plan(mode="fast")):
+        assert_dense_safe(mission, plan)
+        for tr in plan.trajectories.values():
+            for t in tr.breaks_s[1:-1]:
+                left, right = tr.evaluate(t - 1e-9, 4), tr.evaluate(t + 1e-9, 4)
+                np.testing.assert_allclose(left[:4, :3], right[:4, :3], atol=1e-5)  # up to jerk: 1e-9 s apart
+                np.testing.assert_allclose(left[4, :3], right[4, :3], atol=1e-4 * max(1.0, np.max(np.abs(left[4]))))
