@@ -11,6 +11,19 @@ from groundstation.planner.errors import (FormationSeparationError, PlanInfeasib
 from groundstation.planner.model import ObstacleSpec, PlanningProblem
 
 
+def unwrap_yaw(values: np.ndarray) -> np.ndarray:
+    """Yaw targets made continuous (each within ±π of the previous), so a turn never takes the long way round."""
+    out = np.array(values, dtype=float)
+    last = np.nan
+    for i, v in enumerate(out):
+        if np.isnan(v):
+            continue
+        if not np.isnan(last):
+            out[i] = last + (v - last + np.pi) % (2.0 * np.pi) - np.pi
+        last = out[i]
+    return out
+
+
 def grow_obstacles(obstacles: tuple[Obstacle, ...], box_half_extent_m: np.ndarray, margin_m: float) -> tuple[ObstacleSpec, ...]:
     """Grow every face by the box's support ``Σ_a |n_a| h_a`` plus the margin (a superset of the Minkowski sum)."""
     out = []

@@ -6,7 +6,7 @@ import numpy as np
 
 from ffcommon.mission import Mission
 from groundstation.planner.checks import (check_points_clear, check_points_in_workspace, check_separated,
-                                          check_thrust_time, grow_obstacles)
+                                          check_thrust_time, grow_obstacles, unwrap_yaw)
 from groundstation.planner.driver import solve_problem
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from groundstation.planner.plan import Plan
@@ -44,7 +44,7 @@ def formation_problem(mission: Mission) -> PlanningProblem:
         yaw[0] = member.initial_yaw_rad
         yaw[-1] = fp.leader_yaw_rad + member.formation_offset_yaw_rad
         weight = pl.leader_weight if member.id == mission.team.leader else 1.0
-        tasks.append(VehicleTask(member.id, weight, pos, yaw))
+        tasks.append(VehicleTask(member.id, weight, pos, unwrap_yaw(yaw)))
         starts.append(start)
         ends.append(end)
     h = mission.vehicle.body_half_extent_m.copy()

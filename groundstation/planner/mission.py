@@ -6,7 +6,7 @@ import numpy as np
 
 from ffcommon.mission import Mission
 from groundstation.planner.checks import (check_points_clear, check_points_in_workspace, check_thrust_time,
-                                          grow_obstacles)
+                                          grow_obstacles, unwrap_yaw)
 from groundstation.planner.driver import solve_problem
 from groundstation.planner.errors import PlanInfeasibleError
 from groundstation.planner.model import PlanningProblem, VehicleTask
@@ -54,7 +54,7 @@ def mission_problem(mission: Mission) -> PlanningProblem:
     h = formation_box_half_extent(mission)
     problem = PlanningProblem(
         phase="mission", durations_s=durations, order=pl.order, pieces_per_segment=pl.samples_per_interval,
-        tasks=(VehicleTask(leader, 1.0, pos, yaw),),
+        tasks=(VehicleTask(leader, 1.0, pos, unwrap_yaw(yaw)),),
         obstacles=grow_obstacles(mission.obstacles, h, pl.obstacle_margin_m),
         box_half_extent_m=h, margin_m=pl.obstacle_margin_m, separation_m=pl.vehicle_separation_m.copy(),
         workspace_min_m=pl.workspace_min_m - np.min(offs, axis=0),

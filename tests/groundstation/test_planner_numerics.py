@@ -65,3 +65,11 @@ def test_equality_rows_scaled_to_order_one() -> None:
     a, _ = equality_constraints(prob)
     row_max = np.max(np.abs(a.toarray()), axis=1)
     np.testing.assert_allclose(row_max, 1.0)
+
+
+def test_yaw_targets_take_the_short_way_round() -> None:
+    from groundstation.planner.checks import unwrap_yaw
+
+    np.testing.assert_allclose(unwrap_yaw(np.array([3.0, np.nan, -3.0])), [3.0, np.nan, 2 * np.pi - 3.0])
+    np.testing.assert_allclose(unwrap_yaw(np.array([-3.0, 3.0, -3.0])), [-3.0, 3.0 - 2 * np.pi, -3.0])
+    np.testing.assert_allclose(unwrap_yaw(np.array([0.1, 0.5])), [0.1, 0.5])
