@@ -101,7 +101,8 @@ def _incumbent_binaries(miqp: Miqp, problem: PlanningProblem, x: np.ndarray) -> 
     marg = option_margins(rows, x, miqp.n_options)
     z = np.zeros(miqp.n_binaries)
     live = miqp.option_binary >= 0
-    z[miqp.option_binary[live]] = (marg[live] >= 0.0).astype(float)
+    # −1e-7 m: the QP meets its rows to its own tolerance; SCIP re-checks with its feasibility tolerance.
+    z[miqp.option_binary[live]] = (marg[live] >= -1e-7).astype(float)
     if any(np.sum(z[ids]) < 1 for ids in miqp.group_binaries):
         return None
     return z
