@@ -200,22 +200,28 @@ def dispatch(mission_path: str, plan_dir: str, tlog_dir: str, connect_timeout: f
 @click.option("--realtime", is_flag=True, help="Pace the simulator to the wall clock instead of lockstep.")
 @click.option("--mode", type=click.Choice(["fast", "exact"]), default=None, help="Planner mode.")
 @click.option("--no-report", is_flag=True, help="Skip the figures and the HTML page.")
-def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None, no_report: bool) -> None:
+@click.option("--external-team", "external", is_flag=True,
+              help="Start neither simlink nor the agents: they run already, share the run folder and the "
+                   "simulator waits for RUN/simulator.go (see docker/compose.yaml, docs/docker.md).")
+@click.option("--connect-timeout", type=click.FloatRange(min=0.1), default=60.0, show_default=True,
+              help="Seconds to wait for every agent's heartbeat.")
+def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None, no_report: bool,
+        external: bool, connect_timeout: float) -> None:
     """The main job: plan, start simlink and the agents, fly the mission in SITL, report."""
     from groundstation.errors import GroundStationError
     from groundstation.metrics import compute_metrics
-    from groundstation.mission_control import MissionFailed
     from groundstation.planfiles import write_plan
     from groundstation.planner.errors import PlannerError
-    from groundstation.sitl import SitlLayout, ensure_keys, start_agents, start_simulator
-    from groundstation.supervisor import ChildDied, ProcessSupervisor
+    from groundstation.sitl import SitlLayout, ensure_keys
 
     mission = _load(mission_path)
     out = Path(run_dir) if run_dir else Path("runs") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     layout = SitlLayout(out)
     out.mkdir(parents=True, exist_ok=True)
+    if external:
+        _check_external(mission, layout, realtime)
     shutil.copyfile(mission_path, out / "mission.toml")
-    for made in ensure_keys(mission):
+    for made in [] if external else ensure_keys(mission):
         _say(f"created {made}")
     try:
         files = plan_mission(mission, "all", mode)
@@ -230,6 +236,53 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     signal.signal(signal.SIGTERM, interrupted)
     code = 0
     times = None
+    if external:
+        times, code = _fly_external(mission, files, layout, duration, connect_timeout)
+    else:
+        times, code = _fly_supervised(mission_path, mission, files, layout, duration, realtime, connect_timeout)
+    if times is None:
+        sys.exit(code)
+    if external:
+        from groundstation.external import await_metrics
+
+        try:
+            metrics = await_metrics(mission, layout, times)
+        except GroundStationError as exc:
+            _fail(str(exc), EXIT_FAILED, "the simulator or an agent did not write its log; see their output")
+    else:
+        metrics = compute_metrics(mission, layout, times)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True), encoding="utf-8")
+    _say(f"metrics: {out / 'metrics.json'}")
+    for key in ("formation_error_m", "reconstruction_error_m", "reconstruction_time_s", "min_separation_m",
+                "min_obstacle_clearance_m", "collisions", "leader_e_p_rms", "all_in_target"):
+        if key in metrics:
+            _say(f"  {key} = {metrics[key]}")
+    if not no_report:
+        from groundstation.report import write_report
+
+        page = write_report(out, mission)
+        _say(f"report: {page}")
+    sys.exit(code)
+
+
+def _flight_errors():
+    from groundstation.errors import GroundStationError
+    from groundstation.mission_control import MissionFailed
+    from groundstation.supervisor import ChildDied
+
+    return MissionFailed, ChildDied, GroundStationError
+
+
+def _fly_supervised(mission_path: str, mission: Mission, files, layout, duration: float, realtime: bool,
+                    connect_timeout: float):
+    """``gcs run``: start the agents and the simulator as children and fly; returns (FlightTimes | None, code)."""
+    from groundstation.sitl import start_agents, start_simulator
+    from groundstation.supervisor import ProcessSupervisor
+
+    MissionFailed, ChildDied, GroundStationError = _flight_errors()
+    code = 0
+    times = None
+    out = layout.run_dir
     with ProcessSupervisor(layout.process_logs_dir) as sup:
         start_agents(sup, Path(mission_path), mission, layout)
         _say(f"started {len(mission.team.ids)} agents; logs in {layout.process_logs_dir}")
@@ -239,7 +292,8 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
             _say(f"started simlink ({'real time' if realtime else 'lockstep'})")
 
         try:
-            times = fly(mission, files, out / "tlogs", check=sup.check, start_simulator=simulator)
+            times = fly(mission, files, out / "tlogs", check=sup.check, start_simulator=simulator,
+                        connect_timeout_s=connect_timeout)
         except MissionFailed as exc:
             click.secho(f"gcs: mission failed: {exc}", fg="red", err=True)
             code = EXIT_FAILED
@@ -253,21 +307,52 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
             click.secho(f"gcs: error: {exc}", fg="red", err=True)
             code = EXIT_BAD_INPUT
         sup.stop_all()
-    if times is None:
-        sys.exit(code)
-    metrics = compute_metrics(mission, layout, times)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True), encoding="utf-8")
-    _say(f"metrics: {out / 'metrics.json'}")
-    for key in ("formation_error_m", "reconstruction_error_m", "reconstruction_time_s", "min_separation_m",
-                "min_obstacle_clearance_m", "collisions", "leader_e_p_rms", "all_in_target"):
-        if key in metrics:
-            _say(f"  {key} = {metrics[key]}")
-    if not no_report:
-        from groundstation.report import write_report
+    return times, code
 
-        page = write_report(out, mission)
-        _say(f"report: {page}")
-    sys.exit(code)
+
+def _check_external(mission: Mission, layout, realtime: bool) -> None:
+    from groundstation.external import ExternalTeamError, check_fresh, missing_keys
+
+    if realtime:
+        _fail("--realtime and --external-team together", EXIT_BAD_INPUT,
+              "the external simulator runs in lockstep (docker/simlink-gate.sh)")
+    missing = missing_keys(mission)
+    if missing:
+        _fail(f"{missing[0]}: missing ({len(missing)} key file(s) in all)", EXIT_BAD_INPUT,
+              "run 'gcs keys MISSION' before starting the agents")
+    try:
+        check_fresh(layout)
+    except ExternalTeamError as exc:
+        _fail(str(exc), EXIT_BAD_INPUT)
+
+
+def _fly_external(mission: Mission, files, layout, duration: float, connect_timeout: float):
+    """``gcs run --external-team``: fly agents and a simulator someone else started; returns (FlightTimes | None, code)."""
+    from groundstation.external import release_simulator, stop_simulator
+
+    MissionFailed, ChildDied, GroundStationError = _flight_errors()
+    code = 0
+    times = None
+
+    def simulator() -> None:
+        release_simulator(layout, duration)
+        _say(f"released the simulator ({duration:g} s simulated, lockstep)")
+
+    try:
+        times = fly(mission, files, layout.run_dir / "tlogs", start_simulator=simulator,
+                    connect_timeout_s=connect_timeout)
+    except MissionFailed as exc:
+        click.secho(f"gcs: mission failed: {exc}", fg="red", err=True)
+        code = EXIT_FAILED
+    except KeyboardInterrupt:
+        click.secho("gcs: interrupted; stopping the simulator", fg="yellow", err=True)
+        code = EXIT_FAILED
+    except GroundStationError as exc:
+        click.secho(f"gcs: error: {exc}", fg="red", err=True)
+        code = EXIT_BAD_INPUT
+    finally:
+        stop_simulator(layout)
+    return times, code
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,205 @@
+#!/usr/bin/env bash
+# The paper's case study in Docker containers, checked against the paper.
+#
+#   docker/run_case_study.sh [--keep]
+#
+# 1. base image: $FF_BASE_IMAGE if set, else local/debian:bookworm, made with
+#    debootstrap from the Debian mirror apt already uses when it is missing
+#    (no image registry is reachable on the CI machine);
+# 2. builds the formflight image from this checkout (--network host);
+# 3. writes the case-study mission with ports 28000-28999 and its keystore in
+#    the shared folder, runs docker/compose.yaml: keys, simlink-gate, five
+#    onboard agents, then `gcs run --external-team` in the foreground;
+# 4. checks the metrics the e2e test checks (formation error <= 1e-3 m, no
+#    collision, reconstruction < 1e-3 m within 2 s, all in target, leader
+#    e_p RMS <= 0.0372 m, no vehicle lost);
+# 5. removes the containers (always) and, unless --keep, the shared folder.
+#
+# Environment: FF_BASE_IMAGE (base image), FF_IMAGE (tag to build, default
+# formflight:case-study), FF_DEBIAN_MIRROR (debootstrap mirror), FF_DATA
+# (shared folder, default a fresh temporary one), FF_DOCKER_JSON (write the
+# step timings and the metrics there as one flat JSON object).
+# Exit codes: 0 pass, 1 a metric failed or a step failed, 2 usage,
+# 3 no Docker engine reachable.
+set -euo pipefail
+
+here="$(cd "$(dirname "$0")" && pwd)"
+root="$(cd "$here/.." && pwd)"
+keep=0
+for arg in "$@"; do
+    case "$arg" in
+        --keep) keep=1 ;;
+        -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
+        *) echo "run_case_study: unknown argument '$arg' (try --help)" >&2; exit 2 ;;
+    esac
+done
+
+say() { echo "run_case_study: $*" >&2; }
+die() { say "FAIL: $*"; exit 1; }
+
+declare -A timing=()
+step_start=0
+begin() { step_start=$(date +%s.%N); say "$1…"; }
+end() {
+    local secs
+    secs=$(python3 -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.1f}')" "$step_start" "$(date +%s.%N)")
+    timing[$1]=$secs
+    say "$1 took $secs s"
+}
+
+if ! docker info >/dev/null 2>&1; then
+    say "no Docker engine reachable ('docker info' failed): install docker.io and start dockerd (see .ci/docker.sh)"
+    exit 3
+fi
+if docker compose version >/dev/null 2>&1; then
+    compose=(docker compose)
+elif command -v docker-compose >/dev/null 2>&1; then
+    compose=(docker-compose)
+else
+    say "neither 'docker compose' nor 'docker-compose' is installed (apt-get install docker-compose)"
+    exit 3
+fi
+
+image="${FF_IMAGE:-formflight:case-study}"
+base="${FF_BASE_IMAGE:-local/debian:bookworm}"
+project="ffcase$$"
+ca_copy="$here/ca-bundle.crt"
+data="${FF_DATA:-}"
+made_data=0
+if [ -z "$data" ]; then
+    data="$(mktemp -d /tmp/ff-docker.XXXXXX)"
+    made_data=1
+fi
+data="$(cd "$data" && pwd)"
+export FF_DATA="$data" FF_IMAGE="$image"
+
+cleanup() {
+    local rc=$?
+    if [ -f "$data/compose.ps" ] || docker ps -aq --filter "label=com.docker.compose.project=$project" | grep -q .; then
+        "${compose[@]}" -p "$project" -f "$here/compose.yaml" logs --no-color >"$data/compose.log" 2>&1 || true
+        "${compose[@]}" -p "$project" -f "$here/compose.yaml" down --remove-orphans >/dev/null 2>&1 || true
+    fi
+    rm -f "$ca_copy"
+    if [ "$keep" -eq 0 ] && [ "$made_data" -eq 1 ] && [ "$rc" -eq 0 ]; then
+        rm -rf "$data"
+    else
+        say "shared folder kept: $data (compose.log has every container's output)"
+    fi
+    exit "$rc"
+}
+trap cleanup EXIT
+
+debian_mirror() {
+    if [ -n "${FF_DEBIAN_MIRROR:-}" ]; then echo "$FF_DEBIAN_MIRROR"; return; fi
+    local uri=""
+    if [ -f /etc/apt/sources.list.d/debian.sources ]; then
+        uri="$(awk '/^URIs:/ {print $2; exit}' /etc/apt/sources.list.d/debian.sources)"
+    fi
+    if [ -z "$uri" ] && [ -f /etc/apt/sources.list ]; then
+        uri="$(awk '$1 == "deb" && $0 !~ /security/ {print $2; exit}' /etc/apt/sources.list)"
+    fi
+    echo "${uri:-http://deb.debian.org/debian}"
+}
+
+# 1. base image
+if [ -z "${FF_BASE_IMAGE:-}" ] && ! docker image inspect "$base" >/dev/null 2>&1; then
+    command -v debootstrap >/dev/null || die "debootstrap is not installed (apt-get install debootstrap)"
+    begin base_image
+    rootfs="$(mktemp -d /tmp/ff-rootfs.XXXXXX)"
+    mirror="$(debian_mirror)"
+    say "debootstrap bookworm from $mirror"
+    if ! debootstrap --variant=minbase bookworm "$rootfs" "$mirror" >"$data/debootstrap.log" 2>&1; then
+        rm -rf "$rootfs"
+        die "debootstrap failed, see $data/debootstrap.log"
+    fi
+    tar -C "$rootfs" -c . | docker import - "$base" >/dev/null
+    rm -rf "$rootfs"
+    end base_image
+else
+    timing[base_image]=0
+    say "base image $base present"
+fi
+
+# 2. the formflight image (pip behind a TLS-intercepting proxy needs its CA bundle)
+for bundle in "${PIP_CERT:-}" "${SSL_CERT_FILE:-}"; do
+    if [ -n "$bundle" ] && [ -s "$bundle" ]; then
+        cp "$bundle" "$ca_copy"
+        break
+    fi
+done
+begin image_build
+DOCKER_BUILDKIT=0 docker build --network host --build-arg "BASE_IMAGE=$base" -t "$image" "$root" \
+    >"$data/build.log" 2>&1 || die "docker build failed, see $data/build.log"
+rm -f "$ca_copy"
+end image_build
+
+# 3. the case study in containers
+sed -e 's/^hil_base_port = .*/hil_base_port = 28000/' \
+    -e 's/^gcs_base_port = .*/gcs_base_port = 28100/' \
+    -e 's/^zenoh_base_port = .*/zenoh_base_port = 28200/' \
+    -e 's|^keystore = .*|keystore = "/ffrun/keys"|' \
+    "$root/missions/case_study.toml" >"$data/case_study.toml"
+for key in 'hil_base_port = 28000' 'gcs_base_port = 28100' 'zenoh_base_port = 28200' 'keystore = "/ffrun/keys"'; do
+    grep -qx "$key" "$data/case_study.toml" || die "could not set '$key' in the mission copy"
+done
+
+dc=("${compose[@]}" -p "$project" -f "$here/compose.yaml")
+begin keys
+"${dc[@]}" run --rm -T --no-deps keys >"$data/keys.log" 2>&1 || die "gcs keys failed, see $data/keys.log"
+end keys
+begin start_team
+touch "$data/compose.ps"
+"${dc[@]}" up -d --no-deps simlink agent-1 agent-2 agent-3 agent-4 agent-5 >"$data/up.log" 2>&1 \
+    || die "starting simlink and the agents failed, see $data/up.log"
+end start_team
+begin flight
+gcs_rc=0
+timeout 900 "${dc[@]}" run --rm -T --no-deps gcs 2>&1 | tee "$data/gcs.log" >&2 || gcs_rc=${PIPESTATUS[0]}
+end flight
+[ "$gcs_rc" -eq 0 ] || die "the GCS container exited with $gcs_rc"
+
+begin team_exit
+for svc in simlink agent-1 agent-2 agent-3 agent-4 agent-5; do
+    cid="$("${dc[@]}" ps -q "$svc")"
+    [ -n "$cid" ] || die "no container for $svc"
+    rc="$(timeout 120 docker wait "$cid")" || die "$svc did not exit within 120 s after the flight"
+    [ "$rc" -eq 0 ] || die "$svc exited with $rc"
+done
+end team_exit
+
+# 4. the paper's figures (the same as tests/e2e/test_case_study.py)
+metrics="$data/run/metrics.json"
+[ -s "$metrics" ] || die "$metrics missing"
+timings_json="{"
+for k in "${!timing[@]}"; do timings_json+="\"${k}_s\": ${timing[$k]}, "; done
+timings_json="${timings_json%, }}"
+python3 - "$metrics" "$timings_json" "${FF_DOCKER_JSON:-}" <<'EOF'
+import json
+import sys
+
+m = json.loads(open(sys.argv[1], encoding="utf-8").read())
+checks = [
+    ("formation_error_m <= 1e-3", m["formation_error_m"] <= 1e-3),
+    ("collisions == 0", m["collisions"] == 0),
+    ("min_obstacle_clearance_m > 0", m["min_obstacle_clearance_m"] > 0.0),
+    ("min_vehicle_separation_m > 1", m["min_vehicle_separation_m"] > 1.0),
+    ("reconstruction_error_m < 1e-3", m["reconstruction_error_m"] < 1e-3),
+    ("reconstruction_time_s <= 2", m["reconstruction_time_s"] <= 2.0),
+    ("all_in_target", m["all_in_target"] is True),
+    ("leader_e_p_rms <= 0.0372", m["leader_e_p_rms"] <= 0.0372),
+    ("lost_vehicles == []", m["lost_vehicles"] == []),
+]
+for name, ok in checks:
+    print(f"run_case_study: {'ok  ' if ok else 'FAIL'} {name}", file=sys.stderr)
+out = {k: v for k, v in m.items() if isinstance(v, (int, float, bool, str))}
+out.update(json.loads(sys.argv[2]))
+out["passed"] = all(ok for _, ok in checks)
+if sys.argv[3]:
+    with open(sys.argv[3], "w", encoding="utf-8") as f:
+        json.dump(out, f, indent=1, sort_keys=True)
+print(f"docker case study: {'PASS' if out['passed'] else 'FAIL'} formation {m['formation_error_m']:.2e} m, "
+      f"reconstruction {m['reconstruction_error_m']:.2e} m in {m['reconstruction_time_s']:.2f} s, "
+      f"leader e_p RMS {m['leader_e_p_rms']:.4f} m, collisions {m['collisions']}, "
+      f"build {out.get('image_build_s', 0)} s, flight {out.get('flight_s', 0)} s")
+sys.exit(0 if out["passed"] else 1)
+EOF
