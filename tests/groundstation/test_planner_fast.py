@@ -146,3 +146,16 @@ def test_several_intervals_plan_continuous_to_snap_and_safe(case_study) -> None:
                 left, right = tr.evaluate(t - 1e-9, 4), tr.evaluate(t + 1e-9, 4)
                 np.testing.assert_allclose(left[:4, :3], right[:4, :3], atol=1e-5)  # up to jerk: 1e-9 s apart
                 np.testing.assert_allclose(left[4, :3], right[4, :3], atol=1e-4 * max(1.0, np.max(np.abs(left[4]))))
+
+
+def test_formation_around_an_obstacle_in_the_leaders_way(tmp_path: Path) -> None:
+    text = (MISSIONS / "case_study.toml").read_text(encoding="utf-8")
+    block = '[[obstacles]]\nname = "crate"\nbox_min_m = [2.5, -1.0, -10.0]\nbox_max_m = [3.5, 1.0, 0.0]\n\n'
+    text = text.replace('[[obstacles]]\nname = "wall_west"', block + '[[obstacles]]\nname = "wall_west"', 1)
+    path = tmp_path / "crate.toml"
+    path.write_text(text, encoding="utf-8")
+    mission = load_mission(path)
+    plan = FormationPhasePlanner(mission).plan(mode="fast")
+    assert plan.cost > plan.lower_bound  # the straight line is blocked
+    rep = assert_dense_safe(mission, plan)
+    assert rep.min_clearance_m >= mission.planner.obstacle_margin_m - 1e-9
