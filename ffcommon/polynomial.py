@@ -18,6 +18,7 @@ from math import comb
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 Basis = Literal["bernstein", "monomial"]
 
@@ -134,17 +135,18 @@ class PiecewisePolynomial:
         numpy.ndarray
             Shape ``(max_derivative + 1, n_axes)``; row d is the d-th derivative.
         """
-        out = np.zeros((max_derivative + 1, self.n_axes))
         if t <= self._breaks[0] or t >= self._breaks[-1]:
+            out = np.zeros((max_derivative + 1, self.n_axes))
             k = 0 if t <= self._breaks[0] else self.n_segments - 1
             s = 0.0 if t <= self._breaks[0] else 1.0
             out[0] = self._eval_segment(k, s, 0)
             return out
         k = self.segment_at(t)
-        s = (t - self._breaks[k]) / self.durations_s[k]
-        for d in range(max_derivative + 1):
-            out[d] = self._eval_segment(k, s, d) / self.durations_s[k] ** d
-        return out
+        duration = float(self.durations_s[k])
+        s = (t - self._breaks[k]) / duration
+        # compiled per-period path (the agents evaluate their trajectory at 250 Hz); the same
+        # Horner recurrence and divisions as _eval_segment, so the numbers are identical
+        return _eval_derivatives(self._monomial[k], s, duration, max_derivative)
 
     def _eval_segment(self, k: int, s: float, derivative: int) -> np.ndarray:
         c = self._monomial[k]  # (n_axes, order+1)
@@ -164,3 +166,22 @@ class PiecewisePolynomial:
     def shifted(self, start_time_s: float) -> "PiecewisePolynomial":
         """The same curve started at another absolute time."""
         return PiecewisePolynomial(start_time_s, self.durations_s, self.coefficients, self.basis)
+
+
+@njit(cache=True)
+def _eval_derivatives(c: np.ndarray, s: float, duration: float,
+                      max_derivative: int) -> np.ndarray:  # pragma: no cover - compiled
+    """Rows d = 0..max_derivative: d^d/dt^d of the monomial segment ``c`` (n_axes, order+1) at ``s``."""
+    n_axes, n = c.shape
+    out = np.zeros((max_derivative + 1, n_axes))
+    for d in range(max_derivative + 1):
+        scale = duration ** float(d)  # pow(), as numpy computes float64 ** int
+        for a in range(n_axes):
+            acc = 0.0
+            for j in range(n - 1, d - 1, -1):
+                factor = 1.0
+                for r in range(d):
+                    factor *= j - r
+                acc = acc * s + factor * c[a, j]
+            out[d, a] = acc / scale
+    return out

@@ -33,12 +33,14 @@ from ffcommon.quaternion import to_euler_zyx
 from ffcommon.reference import ReferenceSample
 from ffcommon.trajfile import TrajectoryFile
 from onboard.errors import AgentError
+from onboard.flight import AgentLog, FlightCore, default_failsafe
 from onboard.gcs_server import GcsServer, ServerConfig, VehicleState
 from onboard.health import HealthMonitor, HealthStatus
-from onboard.controllers import make_controller
+from onboard.indi import IndiController
 from onboard.observer import LeaderObserver
 from onboard.params import standard_parameters
-from onboard.phases import CommandResult, Drive, FailsafeAction, FailsafeSettings, Phase, PhaseMachine
+from onboard.phases import CommandResult, FailsafeAction, FailsafeSettings, PhaseMachine
+from onboard.smc import SmcController
 from onboard.signing import agent_link_signing
 from onboard.zenoh_transport import ConsensusTransport
 
@@ -80,48 +82,6 @@ class AgentOptions:
     """Wall time without sensor frames after which the simulator link is lost (s)."""
 
 
-class AgentLog:
-    """Per-period record of the agent (for metrics and reports), kept in growing arrays."""
-
-    def __init__(self, capacity: int = 4096) -> None:
-        self._n = 0
-        self._t = np.zeros(capacity)
-        self._phase = np.zeros(capacity, dtype=np.int8)
-        self._ref = np.zeros((capacity, 18))
-        self._est = np.full((capacity, 18), np.nan)
-        self._pos = np.zeros((capacity, 3))
-        self._converged = np.zeros(capacity, dtype=bool)
-
-    def record(self, t: float, phase: int, ref: ReferenceSample | None, est: ReferenceSample | None,
-               position: np.ndarray, converged: bool) -> None:
-        """Append one period."""
-        if self._n == len(self._t):
-            for name in ("_t", "_phase", "_ref", "_est", "_pos", "_converged"):
-                a = getattr(self, name)
-                grown = np.full((2 * a.shape[0],) + a.shape[1:], np.nan if name == "_est" else 0, dtype=a.dtype)
-                grown[: a.shape[0]] = a
-                setattr(self, name, grown)
-        k = self._n
-        self._t[k] = t
-        self._phase[k] = phase
-        if ref is not None:
-            self._ref[k] = ref.to_vector()
-        else:
-            self._ref[k] = np.nan
-        if est is not None:
-            self._est[k] = est.to_vector()
-        self._pos[k] = position
-        self._converged[k] = converged
-        self._n += 1
-
-    def save(self, path: Path) -> None:
-        """Write ``time_s``, ``phase``, ``reference`` (n, 18), ``estimate`` (n, 18), ``position_ned``, ``converged``."""
-        n = self._n
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, time_s=self._t[:n], phase=self._phase[:n], reference=self._ref[:n],
-                            estimate=self._est[:n], position_ned=self._pos[:n], converged=self._converged[:n])
-
-
 class Agent:
     """One vehicle's agent; implements the GCS server's ``AgentPort``.
 
@@ -139,24 +99,14 @@ class Agent:
         self.mission = mission
         self.vehicle_id = vehicle_id
         self.options = options
-        member = mission.team.member(vehicle_id)
         self.is_leader = vehicle_id == mission.team.leader
         self.period_s = mission.sim.control_period_s
-        fence_max = mission.planner.workspace_max_m + 2.0
-        fence_max[2] = 1.0  # the ground is never a breach
-        self.failsafe = FailsafeSettings(geofence_min_m=tuple(mission.planner.workspace_min_m - 2.0),
-                                         geofence_max_m=tuple(fence_max))
-        offset = np.concatenate((member.formation_offset_m, [member.formation_offset_yaw_rad]))
-        self.phases = PhaseMachine(vehicle_id, self.is_leader, offset, mission.takeoff.climb_time_s, self.failsafe)
-        self.controller = make_controller(mission, options.controller)
-        self._warm_up()
+        self.failsafe = default_failsafe(mission)
+        self.core = FlightCore(mission, vehicle_id, self.failsafe, options.controller)
+        """The per-period flight logic (observer, phases, controller, log), shared with in-process harnesses."""
         self.params = standard_parameters(mission, vehicle_id, self.failsafe)
         self.params_changed = False
-        self.heard_ids = mission.graph.neighbours_heard_by(vehicle_id)
-        self.observer: LeaderObserver | None = None
-        self.health = HealthMonitor(mission.observer, self.heard_ids, self.is_leader, 0.0)
-        self.health_status = HealthStatus(0.0, True, "leader" if self.is_leader else "starting", (), 0.0, math.inf)
-        self.log = AgentLog()
+        self.heard_ids = self.core.heard_ids
         self.meas: Measurement | None = None
         self.now = 0.0
         self.step_index = -1
@@ -169,7 +119,6 @@ class Agent:
         self._warned_not_ready = False
         """Waits for a neighbour's previous-step sample that ran out (each one a loss of determinism)."""
         """Set (e.g. by a signal handler) to end :meth:`run`."""
-        self._last_ff: ReferenceSample | None = None
         self._hil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._hil.bind((options.sim_host if options.sim_host != "0.0.0.0" else "", 0))
         self._hil.setblocking(False)
@@ -186,20 +135,36 @@ class Agent:
                                                 lambda: self.now, max_age_s=1.0, auth=options.zenoh_auth,
                                                 reliable=True).open()  # lockstep loses no step
 
-    def _warm_up(self) -> None:
-        """Run the controller once on a synthetic hover so its compiled kernels are ready.
+    # -- the flight core's parts, by their old names ---------------------------------------------
+    @property
+    def phases(self) -> PhaseMachine:
+        """The phase machine."""
+        return self.core.phases
 
-        Compiling mid-flight would stall the first control period by seconds and,
-        in lockstep, get the vehicle declared lost. The controller is rebuilt after.
-        """
-        v = self.mission.vehicle
-        hover = Measurement(time_s=0.0, accel_frd=np.array([0.0, 0.0, -9.80665]), gyro_frd=np.zeros(3),
-                            position_ned=np.array([0.0, 0.0, -1.0]), velocity_ned=np.zeros(3),
-                            quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
-                            rotor_speeds_rad_s=np.full(4, v.hover_rotor_speed_rad_s))
-        self.controller.reset(hover)
-        self.controller.update(hover, ReferenceSample.hover(0.0, hover.position_ned))
-        self.controller = make_controller(self.mission, self.options.controller)
+    @property
+    def controller(self) -> IndiController | SmcController:
+        """The tracking controller (INDI or the SMC baseline)."""
+        return self.core.controller
+
+    @property
+    def observer(self) -> LeaderObserver | None:
+        """The leader observer (followers, once the first period ran)."""
+        return self.core.observer
+
+    @property
+    def health(self) -> HealthMonitor:
+        """The observer-health monitor."""
+        return self.core.health
+
+    @property
+    def health_status(self) -> HealthStatus:
+        """The latest health verdict."""
+        return self.core.health_status
+
+    @property
+    def log(self) -> AgentLog:
+        """The per-period log."""
+        return self.core.log
 
     # -- AgentPort -------------------------------------------------------------------------------
     def vehicle_state(self) -> VehicleState:
@@ -305,38 +270,15 @@ class Agent:
         self.step_index = int(round(meas.time_s / self.period_s))  # the simulator's period number
         self.server.poll()
         self._apply_params()
-        est: ReferenceSample | None = None
-        if self.transport is not None and not self.is_leader:
-            neighbours = self._neighbours()
-            if self.observer is None:
-                self.observer = LeaderObserver(self.mission.observer, ReferenceSample.hover(self.now, meas.position_ned),
-                                               {j: 1.0 for j in self.heard_ids})
-            est = self.observer.step(self.now, neighbours)
-            self.health_status = self.health.assess(self.now, est, neighbours)
-            self._last_ff = self.observer.feedforward()
+        consensus = self.transport is not None and not self.is_leader
+        neighbours = self._neighbours() if consensus else None
         gcs_alive = self.server.gcs_heartbeat_age_s() < self.failsafe.gcs_loss_timeout_s
-        was_idle = self.phases.phase == Phase.IDLE
-        self.phases.tick(self.now, meas.position_ned, gcs_alive=gcs_alive, observer_ok=self.health_status.converged,
-                         measured_yaw=to_euler_zyx(meas.quaternion)[2])
-        if was_idle and self.phases.phase != Phase.IDLE:  # armed by a scheduled take-off
-            self.controller.reset(meas)
-        for text in self.phases.events:
+        out = self.core.step(meas, neighbours, gcs_alive)
+        for text in out.events:
             self.server.statustext(text)
-        self.phases.events.clear()
-        ref = self.phases.reference(self.now, self._last_ff)
-        drive = self.phases.drive()
-        if drive == Drive.FLY and ref is not None:
-            u = self.controller.update(meas, ref)
-        else:
-            u = np.zeros(4)
-        if self.transport is not None:
-            if self.is_leader:
-                own = ref if ref is not None else ReferenceSample.hover(self.now, meas.position_ned)
-                self.transport.publish(self.step_index + 1, own, True)
-            elif est is not None:
-                self.transport.publish(self.step_index + 1, est, self.health_status.converged)
-        self.log.record(self.now, int(self.phases.phase), ref, est, meas.position_ned, self.health_status.converged)
-        return u, drive != Drive.OFF
+        if self.transport is not None and out.sample is not None:
+            self.transport.publish(self.step_index + 1, out.sample, out.converged)
+        return out.u, out.armed
 
     def run(self) -> int:
         """Serve until the simulator link is lost or the process is told to stop; the exit code."""

@@ -1,0 +1,205 @@
+"""The per-period flight logic of one vehicle, without I/O.
+
+Observer → health → phases and failsafes → flatness + INDI → log. The agent
+process (:class:`onboard.agent.Agent`) wraps it with its sockets (sensors,
+GCS link, zenoh); the in-process team harness (:mod:`benchmarks.inprocess_team`)
+drives the very same object with neighbour samples handed over in memory, so
+both run identical control logic and their cost can be compared.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ffcommon.measurement import Measurement
+from ffcommon.mission import Mission
+from ffcommon.polynomial import PiecewisePolynomial
+from ffcommon.quaternion import to_euler_zyx
+from ffcommon.reference import ReferenceSample
+from onboard.controllers import make_controller
+from onboard.health import HealthMonitor, HealthStatus
+from onboard.indi import IndiController
+from onboard.observer import LeaderObserver
+from onboard.observer import warm_up as observer_warm_up
+from onboard.phases import Drive, FailsafeSettings, Phase, PhaseMachine
+from onboard.smc import SmcController
+
+
+class AgentLog:
+    """Per-period record of the agent (for metrics and reports), kept in growing arrays."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._n = 0
+        self._t = np.zeros(capacity)
+        self._phase = np.zeros(capacity, dtype=np.int8)
+        self._ref = np.zeros((capacity, 18))
+        self._est = np.full((capacity, 18), np.nan)
+        self._pos = np.zeros((capacity, 3))
+        self._converged = np.zeros(capacity, dtype=bool)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def record(self, t: float, phase: int, ref: ReferenceSample | None, est: ReferenceSample | None,
+               position: np.ndarray, converged: bool) -> None:
+        """Append one period."""
+        if self._n == len(self._t):
+            for name in ("_t", "_phase", "_ref", "_est", "_pos", "_converged"):
+                a = getattr(self, name)
+                grown = np.full((2 * a.shape[0],) + a.shape[1:], np.nan if name == "_est" else 0, dtype=a.dtype)
+                grown[: a.shape[0]] = a
+                setattr(self, name, grown)
+        k = self._n
+        self._t[k] = t
+        self._phase[k] = phase
+        if ref is not None:
+            self._ref[k] = ref.to_vector()
+        else:
+            self._ref[k] = np.nan
+        if est is not None:
+            self._est[k] = est.to_vector()
+        self._pos[k] = position
+        self._converged[k] = converged
+        self._n += 1
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """``time_s``, ``phase``, ``reference`` (n, 18), ``estimate`` (n, 18), ``position_ned``, ``converged``."""
+        n = self._n
+        return {"time_s": self._t[:n], "phase": self._phase[:n], "reference": self._ref[:n],
+                "estimate": self._est[:n], "position_ned": self._pos[:n], "converged": self._converged[:n]}
+
+    def save(self, path: Path) -> None:
+        """Write :meth:`arrays` to ``path`` (``.npz``, compressed)."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **self.arrays())
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What one control period produced (the I/O wrapper sends it)."""
+
+    u: np.ndarray
+    """Normalised rotor commands in [0, 1], shape (4,)."""
+    armed: bool
+    """Whether the rotors are armed."""
+    sample: ReferenceSample | None
+    """The sample to publish to the neighbours (leader: its reference; follower: its estimate), or None."""
+    converged: bool
+    """This vehicle's observer-health verdict (always True for the leader)."""
+    events: tuple[str, ...]
+    """Phase-machine messages of this period (for STATUSTEXT)."""
+
+
+def default_failsafe(mission: Mission) -> FailsafeSettings:
+    """An agent's failsafe settings before any parameter is set: the geofence is the planner's
+    workspace grown by 2 m (never the ground)."""
+    fence_max = mission.planner.workspace_max_m + 2.0
+    fence_max[2] = 1.0  # the ground is never a breach
+    return FailsafeSettings(geofence_min_m=tuple(mission.planner.workspace_min_m - 2.0),
+                            geofence_max_m=tuple(fence_max))
+
+
+class FlightCore:
+    """Observer, health, phase machine, controller and log of one vehicle.
+
+    Parameters
+    ----------
+    mission
+        The mission.
+    vehicle_id
+        This vehicle's system id.
+    failsafe
+        Initial failsafe settings (the agent replaces ``phases.failsafe`` as parameters change).
+    controller
+        ``"indi"`` or ``"smc"``.
+    """
+
+    def __init__(self, mission: Mission, vehicle_id: int, failsafe: FailsafeSettings,
+                 controller: str = "indi") -> None:
+        self.mission = mission
+        self.vehicle_id = vehicle_id
+        self._controller_kind = controller
+        member = mission.team.member(vehicle_id)
+        self.is_leader = vehicle_id == mission.team.leader
+        offset = np.concatenate((member.formation_offset_m, [member.formation_offset_yaw_rad]))
+        self.phases = PhaseMachine(vehicle_id, self.is_leader, offset, mission.takeoff.climb_time_s, failsafe)
+        self.controller: IndiController | SmcController = make_controller(mission, controller)
+        self._warm_up()
+        self.heard_ids = mission.graph.neighbours_heard_by(vehicle_id)
+        self.observer: LeaderObserver | None = None
+        self.health = HealthMonitor(mission.observer, self.heard_ids, self.is_leader, 0.0)
+        self.health_status = HealthStatus(0.0, True, "leader" if self.is_leader else "starting", (), 0.0, math.inf)
+        self.log = AgentLog()
+        self._last_ff: ReferenceSample | None = None
+
+    def _warm_up(self) -> None:
+        """Run the controller once on a synthetic hover so its compiled kernels are ready.
+
+        Compiling mid-flight would stall the first control period by seconds and,
+        in lockstep, get the vehicle declared lost. The controller is rebuilt after;
+        the observer's and the trajectory evaluation's kernels are loaded too.
+        """
+        v = self.mission.vehicle
+        hover = Measurement(time_s=0.0, accel_frd=np.array([0.0, 0.0, -9.80665]), gyro_frd=np.zeros(3),
+                            position_ned=np.array([0.0, 0.0, -1.0]), velocity_ned=np.zeros(3),
+                            quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
+                            rotor_speeds_rad_s=np.full(4, v.hover_rotor_speed_rad_s))
+        self.controller.reset(hover)
+        self.controller.update(hover, ReferenceSample.hover(0.0, hover.position_ned))
+        self.controller = make_controller(self.mission, self._controller_kind)
+        observer_warm_up()
+        PiecewisePolynomial(0.0, np.ones(1), np.zeros((1, 4, 2)), "monomial").evaluate(0.5, 4)
+
+    def step(self, meas: Measurement, neighbours: Mapping[int, ReferenceSample] | None,
+             gcs_alive: bool) -> StepOutput:
+        """One control period.
+
+        Parameters
+        ----------
+        meas
+            This period's measurement (its ``time_s`` is the vehicle time).
+        neighbours
+            The neighbours' samples of the previous period (followers in a team),
+            or None when there is no consensus (leader, single vehicle).
+        gcs_alive
+            Whether the GCS link is within its loss time-out.
+
+        Returns
+        -------
+        StepOutput
+        """
+        now = meas.time_s
+        est: ReferenceSample | None = None
+        if neighbours is not None:
+            if self.observer is None:
+                self.observer = LeaderObserver(self.mission.observer, ReferenceSample.hover(now, meas.position_ned),
+                                               {j: 1.0 for j in self.heard_ids})
+            est = self.observer.step(now, neighbours)
+            self.health_status = self.health.assess(now, est, neighbours)
+            self._last_ff = self.observer.feedforward()
+        phases = self.phases
+        was_idle = phases.phase == Phase.IDLE
+        phases.tick(now, meas.position_ned, gcs_alive=gcs_alive, observer_ok=self.health_status.converged,
+                    measured_yaw=to_euler_zyx(meas.quaternion)[2])
+        if was_idle and phases.phase != Phase.IDLE:  # armed by a scheduled take-off
+            self.controller.reset(meas)
+        events = tuple(phases.events)
+        phases.events.clear()
+        ref = phases.reference(now, self._last_ff)
+        drive = phases.drive()
+        if drive == Drive.FLY and ref is not None:
+            u = self.controller.update(meas, ref)
+        else:
+            u = np.zeros(4)
+        if self.is_leader:
+            sample = ref if ref is not None else ReferenceSample.hover(now, meas.position_ned)
+        else:
+            sample = est
+        converged = self.health_status.converged
+        self.log.record(now, int(phases.phase), ref, est, meas.position_ned, converged)
+        return StepOutput(u, drive != Drive.OFF, sample, converged, events)
