@@ -296,6 +296,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     ref_tracks = {v: positions_at(problem, ref.x, v, times) for v in range(problem.n_vehicles)}
     tracks = dict(ref_tracks)
     obstacle_conflict = {ctx.groups[g].vehicle for g in np.nonzero(conflict)[0] if ctx.groups[g].kind == "obstacle"}
+    grid: GridGuide | None = None
     if obstacle_conflict:
         grid = GridGuide(problem)
         for v in obstacle_conflict:
@@ -378,7 +379,12 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     if best is None:
         if time.perf_counter() > deadline:
             raise SolverTimeoutError("fast mode", time_limit_s, float("inf"), "; ".join(log))
+        corridor = ""
+        if grid is not None and grid.missing:
+            a, b = grid.missing[0]
+            corridor = (f"; no corridor for the checked box (half extents {list(map(float, problem.box_half_extent_m))} m "
+                        f"+ margin) from {list(a)} to {list(b)} on a {grid.resolution_m:g} m grid")
         raise PlanInfeasibleError("fast mode found no collision-free choice of faces/axes "
-                                  f"({'; '.join(log)}); try exact mode, more time, or a wider obstacle gap")
+                                  f"({'; '.join(log)}){corridor}; try exact mode, more time, or a wider obstacle gap")
     return SolveResult(best.x, best.cost, lower, n_bin, "feasible", "Clarabel",
                        f"rule {best_rule}; {ctx.qp_count} QPs; " + "; ".join(log))

@@ -77,6 +77,8 @@ class GridGuide:
             vals.append(np.full(int(ok.sum()), res * np.sqrt(sum(o * o for o in off))))
         n = grid.shape[0]
         self.graph = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+        self.missing: list[tuple[tuple[float, ...], tuple[float, ...]]] = []
+        """Point pairs between which no grid path was found (reported in the fast mode's error)."""
 
     def _nearest_free(self, p: np.ndarray) -> int:
         d = np.linalg.norm(self.points - p, axis=1)
@@ -94,6 +96,7 @@ class GridGuide:
         s, t = self._nearest_free(a), self._nearest_free(b)
         dist, pred = dijkstra(self.graph, indices=s, return_predecessors=True)
         if not np.isfinite(dist[t]):
+            self.missing.append((tuple(map(float, a)), tuple(map(float, b))))
             return np.stack([a, b])
         nodes = [t]
         while nodes[-1] != s:

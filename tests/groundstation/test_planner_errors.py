@@ -115,3 +115,11 @@ def test_plan_phase_rejects_unknown_phase_and_missing_phase() -> None:
         plan_phase(load_mission(CASE), "landing")
     with pytest.raises(ValueError, match="no formation_phase"):
         plan_phase(load_mission(ROOT / "missions" / "roulette.toml"), "formation")
+
+
+def test_no_corridor_for_the_formation_box_is_named(tmp_path: Path) -> None:
+    # The case study as first drawn: the west wall ends at y = 2 and the formation box cannot pass the pillar.
+    mission = load_mission(_variant(tmp_path, "box_max_m = [16.0, -2.0, 0.0]", "box_max_m = [16.0, 2.0, 0.0]"))
+    with pytest.raises(PlanInfeasibleError) as err:
+        MissionPhasePlanner(mission).plan(mode="fast")
+    assert "no corridor" in str(err.value) and "[6.0, 0.0, -4.0]" in str(err.value)
