@@ -68,7 +68,7 @@ def test_lockstep_processes_reproduce_the_in_process_figures(mission, keystore, 
 @pytest.mark.slow
 def test_wall_clock_processes_meet_the_same_figure(mission, keystore, tmp_path):
     logs = run_team(MISSION, mission.team.ids, keystore, tmp_path, port_base=21620, clock="wall",
-                    duration_s=4.0, timeout_s=90)
+                    duration_s=3.0, timeout_s=90)
     source = standin_source(mission)
     for i in mission.team.followers:
         t, err = _errors(logs[i], source)
@@ -99,7 +99,7 @@ def test_cut_follower_link_keeps_convergence(mission, keystore, tmp_path):
 def test_isolated_follower_reports_not_converged_in_time(mission, keystore, tmp_path):
     kill_at = 2.0
     logs = run_team(MISSION, mission.team.ids, keystore, tmp_path, port_base=21660, clock="wall",
-                    duration_s=4.0, kill={3: kill_at, 4: kill_at}, timeout_s=90)
+                    duration_s=3.2, kill={3: kill_at, 4: kill_at}, timeout_s=90)
     five = logs[5]
     ok = np.isfinite(five.times_s)
     t, conv, reason = five.times_s[ok], five.converged[ok], five.reason[ok]
