@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{r['sim_seconds']:.1f} sim s in {r['wall_seconds']:.2f} wall s = {r['realtime_factor']:.1f}x real time "
           f"(CPU per step: simulator {r['sim_cpu_us_per_step']:.0f} µs, each responder "
           f"{r['responder_cpu_us_per_step'] or float('nan'):.0f} µs; load {r['load_avg_1min_before']:.2f} on "
-          f"{r['cpus']} cores, hover error max {r['hover_error_max_m']:.3f} m)")
+          f"{r['cpus']} cores, hover error max {r['hover_error_max_m'] or float('nan'):.3f} m)")
     return 0
 
 

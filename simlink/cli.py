@@ -39,8 +39,7 @@ from simlink.errors import SimError
 from simlink.groundtruth import GroundTruthLog
 from simlink.hil import EndpointError, HilEndpoint, parse_endpoint
 from simlink.hover_responder import warm_up
-from simlink.lockstep import (LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError,
-                              run, wait_for_hello)
+from simlink.lockstep import LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError, run
 from simlink.world import World
 
 EXIT_OK = 0
@@ -256,6 +255,8 @@ def _line(s: dict) -> str:
             f"{s['wall_seconds']:.2f} wall s ({s['realtime_factor']:.1f}x real time)")
     if "hover_error_max_m" in s:
         text += f", hover error max {s['hover_error_max_m']:.3f} m rms {s['hover_error_rms_m']:.3f} m"
+    elif "hover_error_from_s" in s:
+        text += f", hover error not measured (it starts after climb + settle, {s['hover_error_from_s']:g} s)"
     text += f", lost: {s['lost'] or 'none'}, garbage datagrams: {s['garbage_datagrams']}, collisions: {s['collisions']}"
     return text
 
@@ -290,8 +291,7 @@ def execute(args: argparse.Namespace) -> int:
         meter = None
         if args.demo_hover:
             alt = mission.takeoff.altitude_m
-            meter = _HoverMeter(world, mission, alt, min(mission.takeoff.climb_time_s + mission.takeoff.settle_time_s,
-                                                         0.5 * settings.duration_s))
+            meter = _HoverMeter(world, mission, alt, mission.takeoff.climb_time_s + mission.takeoff.settle_time_s)
             warm_up(mission.vehicle)
             for v in ids:
                 children.start(args.mission, v, host, ports[v])
@@ -303,18 +303,21 @@ def execute(args: argparse.Namespace) -> int:
                 print(f"simlink: vehicle {ev.vehicle_id} {ev.kind} at sim t = {ev.time_s:.3f} s", file=sys.stderr)
 
         abort = children.died if args.demo_hover else None
-        start_wall = 0.0
-        if settings.mode == LOCKSTEP:
-            # the hellos first, so that the children's start-up stays out of their CPU count
-            start_wall = wait_for_hello(endpoint, settings.start_timeout_s, abort=abort)
-        cpu_children = children.cpu_seconds() if args.demo_hover else None
-        res = run(world, endpoint, settings, log=_Tee(log, meter), abort=abort, on_event=on_event)
+        cpu_children: list[float | None] = [None]
+
+        def on_start() -> None:
+            # after the hellos: the children's start-up stays out of their CPU count
+            cpu_children[0] = children.cpu_seconds() if args.demo_hover else None
+
+        res = run(world, endpoint, settings, log=_Tee(log, meter), abort=abort, on_event=on_event,
+                  on_start=on_start)
         summary = _summary(res, ids, endpoint, meter.summary() if meter else None, len(world.collisions), world.seed)
-        summary["start_wall_seconds"] += start_wall
-        if cpu_children is not None:
+        if meter is not None:
+            summary["hover_error_from_s"] = mission.takeoff.climb_time_s + mission.takeoff.settle_time_s
+        if cpu_children[0] is not None:
             cpu_after = children.cpu_seconds()
             if cpu_after is not None and res.steps:
-                summary["responder_cpu_us_per_step"] = 1e6 * (cpu_after - cpu_children) / res.steps / len(ids)
+                summary["responder_cpu_us_per_step"] = 1e6 * (cpu_after - cpu_children[0]) / res.steps / len(ids)
         if args.log is not None:
             summary["log"] = str(args.log)
         print(_line(summary))

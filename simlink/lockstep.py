@@ -291,8 +291,8 @@ class _Monitor:
 
 
 def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: GroundTruthSink | None = None,
-        abort: Callable[[], str | None] | None = None,
-        on_event: Callable[[LinkEvent], None] | None = None) -> RunResult:
+        abort: Callable[[], str | None] | None = None, on_event: Callable[[LinkEvent], None] | None = None,
+        on_start: Callable[[], None] | None = None) -> RunResult:
     """Run the world against its agents for ``settings.duration_s`` of sim time.
 
     Parameters
@@ -309,6 +309,8 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
         Polled about every 64 steps and while waiting; a non-empty string stops the run.
     on_event
         Called for every lost/rejoined event (e.g. to print it).
+    on_start
+        Called once just before the first period (after the hellos in lockstep).
 
     Returns
     -------
@@ -337,6 +339,8 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
     if lockstep:
         start_wall = wait_for_hello(endpoint, settings.start_timeout_s, tick=monitor.tick, abort=abort)
 
+    if on_start is not None:
+        on_start()
     events: list[LinkEvent] = []
     stale = 0
     invalid = 0
