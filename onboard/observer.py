@@ -129,13 +129,47 @@ def extrapolate(sample: ReferenceSample, time_s: float, top_rate: np.ndarray | N
     if tau == 0.0:
         return sample
     p = np.ascontiguousarray(sample.position, dtype=float)
-    y = np.ascontiguousarray(sample.yaw, dtype=float).reshape(-1, 1)
-    if top_rate is not None:
-        p = np.vstack((p, np.asarray(top_rate[:3], dtype=float)))
-        y = np.vstack((y, np.asarray(top_rate[3:4], dtype=float).reshape(1, 1)))
-        return ReferenceSample(float(time_s), _taylor(p, tau)[:POSITION_ORDERS],
-                               _taylor(y, tau)[:YAW_ORDERS].reshape(-1))
-    return ReferenceSample(float(time_s), _taylor(p, tau), _taylor(y, tau).reshape(-1))
+    y = np.ascontiguousarray(sample.yaw, dtype=float).reshape(-1)
+    out_p = np.empty_like(p)
+    out_y = np.empty_like(y)
+    if top_rate is None:
+        _extrapolate_into(p, y, _NO_TOP, False, tau, out_p, out_y)
+    else:
+        _extrapolate_into(p, y, np.ascontiguousarray(top_rate[:4], dtype=float), True, tau, out_p, out_y)
+    return ReferenceSample(float(time_s), out_p, out_y)
+
+
+_NO_TOP = np.zeros(4)
+"""Placeholder top rate for the compiled extrapolation (read-only use)."""
+_NO_TOP.flags.writeable = False
+
+
+@njit(cache=True)
+def _extrapolate_into(pos: np.ndarray, yaw: np.ndarray, top: np.ndarray, has_top: bool, tau: float,
+                      out_pos: np.ndarray, out_yaw: np.ndarray) -> None:  # pragma: no cover - compiled
+    """:func:`_taylor` on the position chain (orders, 3) and the yaw chain, each optionally topped by
+    ``top`` ([x, y, z] and ψ rates of the highest order), written into ``out_pos``/``out_yaw``.
+
+    The same Horner recurrence as :func:`_taylor` on the stacked chains, so the numbers are identical,
+    without building the stacked arrays (the observer and the health check call this per neighbour
+    and per control period).
+    """
+    n_p, n_a = pos.shape
+    extra = 1 if has_top else 0
+    for k in range(n_p):
+        for a in range(n_a):
+            acc = 0.0
+            for j in range(n_p - 1 + extra, k - 1, -1):
+                c = top[a] if j == n_p else pos[j, a]
+                acc = c + acc * tau / (j - k + 1)
+            out_pos[k, a] = acc
+    n_y = yaw.shape[0]
+    for k in range(n_y):
+        acc = 0.0
+        for j in range(n_y - 1 + extra, k - 1, -1):
+            c = top[3] if j == n_y else yaw[j]
+            acc = c + acc * tau / (j - k + 1)
+        out_yaw[k] = acc
 
 
 @njit(cache=True)
@@ -213,12 +247,36 @@ def _chain_step(xhat: np.ndarray, pred: np.ndarray, target: np.ndarray, d: float
             err[k, a] = e
 
 
+@njit(cache=True)
+def _adapt_gains(delta: np.ndarray, e_top: np.ndarray, h: float, rho: float, nu: float, leak: float,
+                 delta0: float, delta_max: float) -> None:  # pragma: no cover - compiled
+    """The adaptation law of the module notes on Δ̂ in place, channel by channel.
+
+    Outside the band Δ̂ grows by h ρ|e_4|; inside it the leaked (implicit) update. A non-finite
+    error grows the gain as if by ``delta_max``. Clipped to [``delta0``, ``delta_max``].
+    """
+    for c in range(delta.shape[0]):
+        e = e_top[c]
+        growth = rho * abs(e)
+        if not math.isfinite(growth):
+            growth = delta_max
+        if abs(e) < nu:
+            new = (delta[c] + h * growth + h * leak * delta0) / (1.0 + h * leak)
+        else:
+            new = delta[c] + h * growth
+        delta[c] = min(max(new, delta0), delta_max)
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels now, not inside the first control step."""
     xhat = np.zeros((2, 1))
     _chain_step(xhat, xhat.copy(), xhat.copy(), 1.0, 0.004, 1.0, 1.0, 5 / 7, 7 / 5, np.zeros(1), True, xhat.copy())
     _chain_step(xhat, xhat.copy(), xhat.copy(), 1.0, 0.004, 1.0, 1.0, 5 / 7, 7 / 5, np.zeros(1), False, xhat.copy())
     _taylor(xhat, 0.004)
+    _adapt_gains(np.ones(4), np.zeros(4), 0.004, 1.0, 1.0, 1.0, 1.0, 2.0)
+    p, y = np.zeros((5, 3)), np.zeros(3)
+    _extrapolate_into(p, y, _NO_TOP, False, 0.004, p.copy(), y.copy())
+    _extrapolate_into(p, y, np.zeros(4), True, 0.004, p.copy(), y.copy())
 
 
 class LeaderObserver:
@@ -369,12 +427,7 @@ class LeaderObserver:
 
     def _adapt(self, h: float, e_top: np.ndarray) -> None:
         cfg = self.config
-        growth = cfg.rho * np.abs(e_top)
-        if not np.all(np.isfinite(growth)):
-            growth = np.where(np.isfinite(growth), growth, cfg.delta_max)
-        inside = np.abs(e_top) < cfg.nu
-        leaked = (self._delta + h * growth + h * cfg.leak_per_s * cfg.delta0) / (1.0 + h * cfg.leak_per_s)
-        self._delta = np.clip(np.where(inside, leaked, self._delta + h * growth), cfg.delta0, cfg.delta_max)
+        _adapt_gains(self._delta, e_top, h, cfg.rho, cfg.nu, cfg.leak_per_s, cfg.delta0, cfg.delta_max)
 
     def _filter(self, h: float) -> None:
         top = np.concatenate((self._pos[-1], self._yaw[-1]))
