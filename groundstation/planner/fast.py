@@ -307,7 +307,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
         base_choice[g] = o
 
     pair_conflicts = any(ctx.groups[g].kind == "pair" for g in np.nonzero(conflict)[0])
-    rules = ["least_violated", "pass_right", "layers"] if pair_conflicts else ["guide"]
+    rules = ["pass_right", "least_violated", "layers"] if pair_conflicts else ["guide"]
     scale = ctx.base.cost_scale
     best: qp.QpResult | None = None
     best_rule = ""
@@ -316,6 +316,9 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     for rule in rules:
         if time.perf_counter() > deadline:
             break
+        if best is not None and time.perf_counter() > start + 0.5 * soft_total_s:
+            log.append(f"{rule}: skipped (time)")
+            continue
         choice = base_choice.copy()
         if rule in ("pass_right", "layers"):
             for g, o in _pair_rule_choices(ctx, rule, times, tracks, conflict).items():
@@ -373,7 +376,8 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
             best, best_rule, best_choice = hard, rule, choice
     if best is not None:
         before = best.cost
-        stop = min(deadline, time.perf_counter() + search_budget_s, start + soft_total_s)
+        now = time.perf_counter()
+        stop = min(deadline, now + search_budget_s, max(start + soft_total_s, now + 0.2 * search_budget_s))
         best_choice, best = _local_search(ctx, best_choice, best, stop)
         log.append(f"local search {before:.6g} -> {best.cost:.6g}")
     if best is None:
