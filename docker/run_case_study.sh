@@ -160,7 +160,7 @@ end flight
 
 begin team_exit
 for svc in simlink agent-1 agent-2 agent-3 agent-4 agent-5; do
-    cid="$("${dc[@]}" ps -q "$svc")"
+    cid="$("${dc[@]}" ps -a -q "$svc")"
     [ -n "$cid" ] || die "no container for $svc"
     rc="$(timeout 120 docker wait "$cid")" || die "$svc did not exit within 120 s after the flight"
     [ "$rc" -eq 0 ] || die "$svc exited with $rc"
