@@ -120,7 +120,8 @@ class Agent:
         """Waits for a neighbour's previous-step sample that ran out (each one a loss of determinism)."""
         """Set (e.g. by a signal handler) to end :meth:`run`."""
         self._hil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._hil.bind((options.sim_host if options.sim_host != "0.0.0.0" else "", 0))
+        # On one host, stay on loopback; across hosts the simulator's address is not ours: any local one.
+        self._hil.bind((options.sim_host if options.sim_host.startswith("127.") else "", 0))
         self._hil.setblocking(False)
         self._sim_addr = (options.sim_host, options.sim_port)
         self._decoder = hilwire.SensorFrameDecoder()
