@@ -99,6 +99,8 @@ class ConsensusTransport:
         self._congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._cond = threading.Condition()
         self._samples: dict[int, OrderedDict[int, SampleMessage]] = {j: OrderedDict() for j in self.heard_ids}
+        self._newest: dict[int, SampleMessage] = {}
+        """Per neighbour, the kept sample with the latest timestamp (the first kept of equal ones)."""
         self._health: dict[int, HealthMessage] = {}
         self._heard_at: dict[int, float] = {}
         self.stats = TransportStats(received={j: 0 for j in self.heard_ids})
@@ -183,9 +185,16 @@ class ConsensusTransport:
                 return
             with self._cond:
                 buf = self._samples[j]
+                replaced = buf.get(msg.sequence)
                 buf[msg.sequence] = msg
+                evicted = replaced is not None and replaced is self._newest.get(j)
                 while len(buf) > self._history:
-                    buf.popitem(last=False)
+                    evicted |= buf.popitem(last=False)[1] is self._newest.get(j)
+                newest = self._newest.get(j)
+                if evicted:  # rare: rescan what is kept
+                    self._newest[j] = max(buf.values(), key=lambda m: m.sample.time_s)
+                elif newest is None or msg.sample.time_s > newest.sample.time_s:
+                    self._newest[j] = msg
                 self._heard_at[j] = self._clock()
                 self.stats.received[j] += 1
                 if len(self.stats.latencies_ns) < self._max_latencies:
@@ -208,13 +217,7 @@ class ConsensusTransport:
     def latest(self) -> dict[int, ReferenceSample]:
         """Newest valid sample of every neighbour heard so far (sorted by id)."""
         with self._cond:
-            out = {}
-            for j in sorted(self._samples):
-                buf = self._samples[j]
-                if buf:
-                    newest = max(buf.values(), key=lambda m: m.sample.time_s)
-                    out[j] = newest.sample
-            return out
+            return {j: self._newest[j].sample for j in sorted(self._samples) if j in self._newest}
 
     def extrapolated(self, time_s: float) -> dict[int, ReferenceSample]:
         """:meth:`latest`, each Taylor-extrapolated to ``time_s`` with the derivatives it carries."""
