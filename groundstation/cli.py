@@ -14,12 +14,17 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 import click
 
 from ffcommon.errors import FormflightError
 from ffcommon.mission import Mission, load_mission
+
+if TYPE_CHECKING:
+    from groundstation.mission_control import FlightTimes
+    from groundstation.planfiles import PlanFiles
+    from groundstation.sitl import SitlLayout
 
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -265,21 +270,14 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     sys.exit(code)
 
 
-def _flight_errors():
+def _fly_supervised(mission_path: str, mission: Mission, files: "PlanFiles", layout: "SitlLayout", duration: float,
+                    realtime: bool, connect_timeout: float) -> tuple["FlightTimes | None", int]:
+    """``gcs run``: start the agents and the simulator as children and fly; returns (FlightTimes | None, code)."""
     from groundstation.errors import GroundStationError
     from groundstation.mission_control import MissionFailed
-    from groundstation.supervisor import ChildDied
-
-    return MissionFailed, ChildDied, GroundStationError
-
-
-def _fly_supervised(mission_path: str, mission: Mission, files, layout, duration: float, realtime: bool,
-                    connect_timeout: float):
-    """``gcs run``: start the agents and the simulator as children and fly; returns (FlightTimes | None, code)."""
     from groundstation.sitl import start_agents, start_simulator
-    from groundstation.supervisor import ProcessSupervisor
+    from groundstation.supervisor import ChildDied, ProcessSupervisor
 
-    MissionFailed, ChildDied, GroundStationError = _flight_errors()
     code = 0
     times = None
     out = layout.run_dir
@@ -310,7 +308,7 @@ def _fly_supervised(mission_path: str, mission: Mission, files, layout, duration
     return times, code
 
 
-def _check_external(mission: Mission, layout, realtime: bool) -> None:
+def _check_external(mission: Mission, layout: "SitlLayout", realtime: bool) -> None:
     from groundstation.external import ExternalTeamError, check_fresh, missing_keys
 
     if realtime:
@@ -326,11 +324,13 @@ def _check_external(mission: Mission, layout, realtime: bool) -> None:
         _fail(str(exc), EXIT_BAD_INPUT)
 
 
-def _fly_external(mission: Mission, files, layout, duration: float, connect_timeout: float):
+def _fly_external(mission: Mission, files: "PlanFiles", layout: "SitlLayout", duration: float,
+                 connect_timeout: float) -> tuple["FlightTimes | None", int]:
     """``gcs run --external-team``: fly agents and a simulator someone else started; returns (FlightTimes | None, code)."""
+    from groundstation.errors import GroundStationError
     from groundstation.external import release_simulator, stop_simulator
+    from groundstation.mission_control import MissionFailed
 
-    MissionFailed, ChildDied, GroundStationError = _flight_errors()
     code = 0
     times = None
 
