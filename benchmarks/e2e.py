@@ -30,7 +30,6 @@ import json
 import math
 import os
 import platform
-import resource
 import shutil
 import subprocess
 import sys
@@ -134,6 +133,7 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
     layout = SitlLayout(run_dir)
     ensure_keys(mission)
     duration = files.formation_duration_s() + files.mission_duration_s() + 120.0
+    cpu0 = time.process_time()
     first: list[float] = []  # (wall, vehicle time) of the first telemetry with time > 0
     last: list[float] = []
     with ProcessSupervisor(layout.process_logs_dir) as sup:
@@ -175,7 +175,7 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
     loop_sim = last[1] - first[1]
     agents = [u for name, u in sampler.usage.items() if name.startswith("agent-")]
     sim = sampler.usage.get("simlink", ProcessUsage())
-    gcs = resource.getrusage(resource.RUSAGE_SELF)
+    gcs_cpu = time.process_time() - cpu0
     n = max(len(agents), 1)
     return {
         "metrics": metrics,
@@ -188,7 +188,8 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
         "peak_rss_per_agent_mib": max((u.hwm_kib for u in agents), default=0) / 1024.0,
         "simlink_cpu_s": sim.cpu_s,
         "simlink_rss_mib": sim.hwm_kib / 1024.0,
-        "gcs_cpu_s": gcs.ru_utime + gcs.ru_stime,
+        "gcs_cpu_s": gcs_cpu,
+        "sitl_cpu_total_s": sum(u.cpu_s for u in agents) + sim.cpu_s + gcs_cpu,
     }
 
 
@@ -213,11 +214,13 @@ def run_inprocess(mission: Mission, files, run_dir: Path) -> dict:
     from groundstation.sitl import SitlLayout
 
     layout = SitlLayout(run_dir)
+    cpu0 = time.process_time()
     result = run_team(mission, files, layout)
+    cpu = time.process_time() - cpu0
     metrics = compute_metrics(mission, layout, result.times)
     return {"metrics": metrics, "realtime_factor": result.realtime_factor, "wall_s": result.wall_seconds,
             "sim_s": result.sim_seconds, "core_s": result.core_seconds, "world_s": result.world_seconds,
-            "steps": result.steps}
+            "steps": result.steps, "cpu_s": cpu}
 
 
 METRIC_KEYS = ("formation_error_m", "reconstruction_error_m", "reconstruction_time_s", "min_separation_m",
@@ -255,6 +258,7 @@ def benchmark(agents: int, *, mode: str | None, base_port: int, keep: Path | Non
             m = ip.pop("metrics")
             out["inprocess_realtime_factor"] = ip["realtime_factor"]
             out["inprocess_wall_s"] = ip["wall_s"]
+            out["inprocess_cpu_s"] = ip["cpu_s"]
             out["inprocess_sim_s"] = ip["sim_s"]
             out["inprocess_agent_step_us"] = ip["core_s"] / max(ip["steps"] * agents, 1) * 1e6
             out["inprocess_world_step_us"] = ip["world_s"] / max(ip["steps"], 1) * 1e6
@@ -263,6 +267,9 @@ def benchmark(agents: int, *, mode: str | None, base_port: int, keep: Path | Non
                 out.update({k: _json_value(m.get(k)) for k in METRIC_KEYS})
         if processes and inprocess:
             out["sitl_cost_ratio"] = out["inprocess_realtime_factor"] / out["realtime_factor"]
+            # CPU seconds per simulated second, processes over in-process (parallelism left out)
+            out["sitl_cpu_ratio"] = ((out["sitl_cpu_total_s"] / out["loop_sim_s"])
+                                     / (out["inprocess_cpu_s"] / out["inprocess_sim_s"]))
         out["load_average_1min_before"] = load_before
         out["load_average_1min_after"] = os.getloadavg()[0]
         out["cpus"] = os.cpu_count()
@@ -289,7 +296,7 @@ def summary_line(r: dict) -> str:
     if "inprocess_realtime_factor" in r:
         parts.append(f"in-process {r['inprocess_realtime_factor']:.2f}x")
     if "sitl_cost_ratio" in r:
-        parts.append(f"cost ratio {r['sitl_cost_ratio']:.2f}")
+        parts.append(f"cost ratio {r['sitl_cost_ratio']:.2f} (wall), {r['sitl_cpu_ratio']:.2f} (CPU)")
     if "cpu_per_agent_s" in r:
         parts.append(f"CPU/agent {r['cpu_per_agent_s']:.1f} s, RSS/agent {r['rss_per_agent_mib']:.0f} MiB")
     parts.append(f"planning {r['planning_s']:.1f} s")

@@ -11,7 +11,8 @@ nearest the centre, forms the same grid shrunk to 2.5 m around the leader
 (mission phase). The communication graph satisfies the paper's assumptions:
 the leader is heard by the followers of its four grid neighbours (directed
 leader → follower), and the follower graph is the undirected 4-neighbour
-grid among followers, which is connected. The vehicle, sensors,
+grid among followers, plus the shortest links that make it connected where
+the leader's cell splits it. The vehicle, sensors,
 disturbances, planner and observer settings are the case study's.
 """
 
@@ -64,6 +65,7 @@ def mission_text(n: int, base_port: int = 30000) -> str:
                 continue
             a, b = (v, u) if v < u else (u, v)
             edges.append((a, b))
+    _connect_followers(at, edges)
     rows = 1 + max(r for r, _ in cells)
     cols = 1 + max(c for _, c in cells)
     half_x = (rows - 1) * FORMATION_SPACING_M / 2.0 + 0.4
@@ -137,6 +139,29 @@ half_extent_m = [{half_x + 2.0:.1f}, {half_y + 2.0:.1f}, 1.5]
 keystore = "../keys/scale_{n}"
 signing = true
 """
+
+
+def _connect_followers(at: dict[tuple[int, int], int], edges: list[tuple[int, int]]) -> None:
+    """Add follower–follower edges between the nearest cells of separate components until the
+    follower graph (the leader's edges left out) is connected: the grid alone can split it around the leader."""
+    followers = {v: cell for cell, v in at.items() if v != 1}
+    while True:
+        comp = {v: v for v in followers}
+
+        def root(v: int) -> int:
+            while comp[v] != v:
+                v = comp[v]
+            return v
+
+        for a, b in edges:
+            if a != 1 and b != 1:
+                comp[root(a)] = root(b)
+        roots = {root(v) for v in followers}
+        if len(roots) <= 1:
+            return
+        best = min(((abs(followers[a][0] - followers[b][0]) + abs(followers[a][1] - followers[b][1]), a, b)
+                    for a in followers for b in followers if a < b and root(a) != root(b)))
+        edges.append((best[1], best[2]))
 
 
 def _section(text: str, name: str) -> str:
