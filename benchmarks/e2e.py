@@ -55,13 +55,16 @@ def mission_for(agents: int) -> Path:
     return ROOT / "missions" / MISSIONS.get(agents, f"scale_{agents}.toml")
 
 
-def mission_copy(source: Path, folder: Path, base_port: int) -> Path:
-    """``source`` with ports ``base_port`` + {0, 100, 200} + id and a keystore inside ``folder``."""
+def mission_copy(source: Path, folder: Path, base_port: int, lost_timeout_s: float | None = None) -> Path:
+    """``source`` with ports ``base_port`` + {0, 100, 200} + id, a keystore inside ``folder`` and
+    optionally another ``sim.lost_timeout_s`` (wall s)."""
     lines = []
     for line in source.read_text(encoding="utf-8").splitlines():
         key = line.split("=")[0].strip()
         if key in ("hil_base_port", "gcs_base_port", "zenoh_base_port", "keystore"):
             continue
+        if key == "lost_timeout_s" and lost_timeout_s is not None:
+            line = f"lost_timeout_s = {lost_timeout_s:g}"
         lines.append(line)
         if line.strip() == "[team]":
             lines += [f"hil_base_port = {base_port}", f"gcs_base_port = {base_port + 100}",
@@ -123,7 +126,8 @@ def plan(mission: Mission, mode: str | None):
     return files, float(files.summary["formation"]["wall_s"]), float(files.summary["mission"]["wall_s"])
 
 
-def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, timeout_s: float) -> dict:
+def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, timeout_s: float,
+                  startup_timeout_s: float) -> dict:
     """The ``gcs run`` flow with processes; figures of the loop and the run's metrics."""
     from groundstation.metrics import compute_metrics
     from groundstation.mission_control import MissionControl
@@ -137,7 +141,8 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
     first: list[float] = []  # (wall, vehicle time) of the first telemetry with time > 0
     last: list[float] = []
     with ProcessSupervisor(layout.process_logs_dir) as sup:
-        start_agents(sup, mission_path, mission, layout)
+        extra = ("--startup-timeout", f"{startup_timeout_s:g}")
+        start_agents(sup, mission_path, mission, layout, agent_extra={v: extra for v in mission.team.ids})
         sampler = UsageSampler({c.name: c.process.pid for c in sup.children})
         mc_box: list[MissionControl] = []
 
@@ -152,7 +157,7 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
                     last[:] = [time.monotonic(), t_vehicle]
 
         mc = MissionControl.connect(mission, run_dir / "tlogs", lambda text: None, check=check,
-                                    require_sensors=False, timeout_s=120.0)
+                                    require_sensors=False, timeout_s=startup_timeout_s)
         mc_box.append(mc)
         try:
             mc.upload(files)
@@ -229,7 +234,8 @@ METRIC_KEYS = ("formation_error_m", "reconstruction_error_m", "reconstruction_ti
 
 
 def benchmark(agents: int, *, mode: str | None, base_port: int, keep: Path | None, timeout_s: float,
-              inprocess: bool = True, processes: bool = True) -> dict:
+              inprocess: bool = True, processes: bool = True, lost_timeout_s: float | None = None,
+              startup_timeout_s: float = 900.0) -> dict:
     """Run the benchmark; the flat result object."""
     source = mission_for(agents)
     if not source.exists():
@@ -238,7 +244,7 @@ def benchmark(agents: int, *, mode: str | None, base_port: int, keep: Path | Non
     work = Path(tempfile.mkdtemp(prefix=f"e2e{agents}-")) if keep is None else keep
     work.mkdir(parents=True, exist_ok=True)
     try:
-        mission_path = mission_copy(source, work, base_port)
+        mission_path = mission_copy(source, work, base_port, lost_timeout_s)
         mission = load_mission(mission_path)
         if len(mission.team.ids) != agents:
             raise ValueError(f"{source} has {len(mission.team.ids)} vehicles, not {agents}")
@@ -249,7 +255,7 @@ def benchmark(agents: int, *, mode: str | None, base_port: int, keep: Path | Non
                      "planner_mode": files.summary["formation"]["mode"]}
         load_before = os.getloadavg()[0]
         if processes:
-            proc = run_processes(mission, mission_path, files, work / "sitl", timeout_s)
+            proc = run_processes(mission, mission_path, files, work / "sitl", timeout_s, startup_timeout_s)
             m = proc.pop("metrics")
             out.update(proc)
             out.update({k: _json_value(m.get(k)) for k in METRIC_KEYS})
@@ -318,6 +324,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--base-port", type=int, default=None, help="first port (default 30000 + 30 × agents, capped)")
     ap.add_argument("--keep", type=Path, default=None, help="keep the run folders here")
     ap.add_argument("--timeout", type=float, default=1800.0, help="wall s allowed for the mission to reach its target")
+    ap.add_argument("--startup-timeout", type=float, default=900.0,
+                    help="wall s for the agents to start and answer (N processes importing at once on a loaded host)")
+    ap.add_argument("--lost-timeout", type=float, default=None,
+                    help="override sim.lost_timeout_s (wall s); default: the mission's, 10 s for more than 5 agents")
     which = ap.add_mutually_exclusive_group()
     which.add_argument("--no-inprocess", action="store_true", help="only the process run")
     which.add_argument("--inprocess-only", action="store_true", help="only the in-process run")
@@ -328,7 +338,10 @@ def main(argv: list[str] | None = None) -> int:
     base = args.base_port if args.base_port is not None else 30000 + min(30 * args.agents, 690)
     try:
         r = benchmark(args.agents, mode=args.mode, base_port=base, keep=args.keep, timeout_s=args.timeout,
-                      inprocess=not args.no_inprocess, processes=not args.inprocess_only)
+                      inprocess=not args.no_inprocess, processes=not args.inprocess_only,
+                      lost_timeout_s=args.lost_timeout if args.lost_timeout is not None else (
+                          10.0 if args.agents > 5 else None),
+                      startup_timeout_s=args.startup_timeout)
     except (FileNotFoundError, ValueError, FormflightError) as exc:
         print(f"e2e: {exc}", file=sys.stderr)
         return 2

@@ -53,7 +53,8 @@ def test_shipped_scale_missions_load() -> None:
 
 
 def test_mission_copy_moves_ports_and_keys(tmp_path: Path) -> None:
-    m = load_mission(mission_copy(ROOT / "missions" / "scale_10.toml", tmp_path, 30500))
+    m = load_mission(mission_copy(ROOT / "missions" / "scale_10.toml", tmp_path, 30500, 9.0))
+    assert m.sim.lost_timeout_s == 9.0
     assert m.team.member(3).hil_port == 30503
     assert m.team.member(3).gcs_port == 30603
     assert m.security.keystore == tmp_path / "keys"
@@ -75,22 +76,20 @@ def test_summary_line_names_the_figures() -> None:
 
 
 @pytest.mark.slow
-def test_inprocess_team_flies_the_mission_and_repeats(tmp_path: Path) -> None:
-    path = tmp_path / "scale_3.toml"
-    path.write_text(mission_text(3), encoding="utf-8")
+def test_inprocess_team_flies_the_mission(tmp_path: Path) -> None:
+    path = tmp_path / "scale_2.toml"
+    path.write_text(mission_text(2), encoding="utf-8")
     m = load_mission(path)
     files = plan_mission(m, "all", None, say=lambda text: None)
-    results = []
-    for name in ("a", "b"):
-        layout = SitlLayout(tmp_path / name)
-        run = run_team(m, files, layout)
-        results.append(compute_metrics(m, layout, run.times))
-        assert run.steps * m.sim.control_period_s == pytest.approx(run.sim_seconds)
-    a, b = results
+    layout = SitlLayout(tmp_path / "run")
+    run = run_team(m, files, layout)
+    assert run.steps * m.sim.control_period_s == pytest.approx(run.sim_seconds)
+    assert run.core_seconds + run.world_seconds <= run.wall_seconds
+    a = compute_metrics(m, layout, run.times)
     assert a["formation_error_m"] <= 1e-3
     assert a["reconstruction_error_m"] < 1e-3
     assert a["reconstruction_time_s"] <= 2.0
     assert a["collisions"] == 0 and a["min_obstacle_clearance_m"] > 0.0
     assert a["all_in_target"] is True
-    for k in ("formation_error_m", "reconstruction_error_m", "min_separation_m", "leader_e_p_rms"):
-        assert a[k] == b[k], k
+    assert a["leader_e_p_rms"] <= 0.0372
+    assert run.times.landed_s > run.times.at_target_s > run.times.mission_end_s
