@@ -72,12 +72,20 @@ if [ -z "$data" ]; then
 fi
 data="$(cd "$data" && pwd)"
 export FF_DATA="$data" FF_IMAGE="$image"
+# with vfs, removing a container deletes a full file-system copy: minutes on a loaded machine
+export COMPOSE_HTTP_TIMEOUT="${COMPOSE_HTTP_TIMEOUT:-900}" DOCKER_CLIENT_TIMEOUT="${DOCKER_CLIENT_TIMEOUT:-900}"
 
 cleanup() {
     local rc=$?
     if [ -f "$data/compose.ps" ] || docker ps -aq --filter "label=com.docker.compose.project=$project" | grep -q .; then
         "${compose[@]}" -p "$project" -f "$here/compose.yaml" logs --no-color >"$data/compose.log" 2>&1 || true
+        local t0 left
+        t0=$(date +%s)
         "${compose[@]}" -p "$project" -f "$here/compose.yaml" down --remove-orphans >/dev/null 2>&1 || true
+        left="$(docker ps -aq --filter "label=com.docker.compose.project=$project")"
+        # shellcheck disable=SC2086
+        [ -z "$left" ] || docker rm -f $left >/dev/null 2>&1 || true
+        say "removed the containers in $(( $(date +%s) - t0 )) s"
     fi
     rm -f "$ca_copy"
     if [ "$keep" -eq 0 ] && [ "$made_data" -eq 1 ] && [ "$rc" -eq 0 ]; then
@@ -145,7 +153,7 @@ done
 
 dc=("${compose[@]}" -p "$project" -f "$here/compose.yaml")
 begin keys
-"${dc[@]}" run --rm -T --no-deps keys >"$data/keys.log" 2>&1 || die "gcs keys failed, see $data/keys.log"
+"${dc[@]}" run -T --no-deps keys >"$data/keys.log" 2>&1 || die "gcs keys failed, see $data/keys.log"
 end keys
 begin start_team
 touch "$data/compose.ps"
@@ -154,7 +162,7 @@ touch "$data/compose.ps"
 end start_team
 begin flight
 gcs_rc=0
-timeout 900 "${dc[@]}" run --rm -T --no-deps gcs 2>&1 | tee "$data/gcs.log" >&2 || gcs_rc=${PIPESTATUS[0]}
+timeout 900 "${dc[@]}" run -T --no-deps gcs 2>&1 | tee "$data/gcs.log" >&2 || gcs_rc=${PIPESTATUS[0]}
 end flight
 [ "$gcs_rc" -eq 0 ] || die "the GCS container exited with $gcs_rc"
 
