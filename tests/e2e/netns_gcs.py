@@ -39,6 +39,13 @@ def _await_go() -> None:
     sys.stdin.readline()
 
 
+def _fresh(mc: MissionControl, seconds: float = 0.5) -> None:
+    """Read telemetry for ``seconds``: what queued up while we waited on the test is old."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        mc.pump()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Fly (see module docs); returns the exit code."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -55,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     mission = load_mission(args.mission)
     files = read_plan(args.plan, mission)
     seen: dict = {"fault": args.fault}
-    mc = MissionControl.connect(mission, args.tlogs, lambda s: None, require_sensors=False)
+    # a fresh checkout compiles every kernel on first start: minutes on a loaded 2-core machine
+    mc = MissionControl.connect(mission, args.tlogs, lambda s: None, require_sensors=False, timeout_s=300.0)
     try:
         mc.upload(files)
         if args.fault == "gcs":
@@ -76,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             _line(f"FAULT {seen['fault_vehicle_time_s']:.3f}")
             _await_go()
             if args.fault == "impair":
+                _fresh(mc)
                 t0, w0 = mc.vehicle_time_s(), time.monotonic()
                 mc._wait(lambda: mc.vehicle_time_s() >= t0 + args.window, 600, "impairment", mc._describe)
                 seen["impaired_vehicle_s"] = mc.vehicle_time_s() - t0
@@ -100,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 0
             elif args.fault == "kill":
                 mc.links.pop(args.kill).close()
+            _fresh(mc)
         mc.watch(600)
         if mission.mission_phase is not None:
             mc.hover(mission.mission_phase.hover_time_s)
