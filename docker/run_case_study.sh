@@ -17,8 +17,9 @@
 #
 # Environment: FF_BASE_IMAGE (base image), FF_IMAGE (tag to build, default
 # formflight:case-study), FF_DEBIAN_MIRROR (debootstrap mirror), FF_DATA
-# (shared folder, default a fresh temporary one), FF_DOCKER_JSON (write the
-# step timings and the metrics there as one flat JSON object).
+# (shared folder, default a fresh temporary one), FF_PORT_BASE (default 28000:
+# HIL +i, GCS +100+i, zenoh +200+i), FF_DOCKER_JSON (write the step timings
+# and the metrics there as one flat JSON object).
 # Exit codes: 0 pass, 1 a metric failed or a step failed, 2 usage,
 # 3 no Docker engine reachable.
 set -euo pipefail
@@ -29,7 +30,7 @@ keep=0
 for arg in "$@"; do
     case "$arg" in
         --keep) keep=1 ;;
-        -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,24p' "$0"; exit 0 ;;
         *) echo "run_case_study: unknown argument '$arg' (try --help)" >&2; exit 2 ;;
     esac
 done
@@ -63,6 +64,9 @@ fi
 image="${FF_IMAGE:-formflight:case-study}"
 base="${FF_BASE_IMAGE:-local/debian:bookworm}"
 project="ffcase$$"
+port="${FF_PORT_BASE:-28000}"
+[[ "$port" =~ ^[0-9]+$ ]] && [ "$port" -ge 1024 ] && [ "$port" -le 65000 ] \
+    || { say "FF_PORT_BASE must be a port number in 1024..65000, not '$port'"; exit 2; }
 ca_copy="$here/ca-bundle.crt"
 data="${FF_DATA:-}"
 made_data=0
@@ -142,12 +146,13 @@ rm -f "$ca_copy"
 end image_build
 
 # 3. the case study in containers
-sed -e 's/^hil_base_port = .*/hil_base_port = 28000/' \
-    -e 's/^gcs_base_port = .*/gcs_base_port = 28100/' \
-    -e 's/^zenoh_base_port = .*/zenoh_base_port = 28200/' \
+sed -e "s/^hil_base_port = .*/hil_base_port = $port/" \
+    -e "s/^gcs_base_port = .*/gcs_base_port = $((port + 100))/" \
+    -e "s/^zenoh_base_port = .*/zenoh_base_port = $((port + 200))/" \
     -e 's|^keystore = .*|keystore = "/ffrun/keys"|' \
     "$root/missions/case_study.toml" >"$data/case_study.toml"
-for key in 'hil_base_port = 28000' 'gcs_base_port = 28100' 'zenoh_base_port = 28200' 'keystore = "/ffrun/keys"'; do
+for key in "hil_base_port = $port" "gcs_base_port = $((port + 100))" "zenoh_base_port = $((port + 200))" \
+           'keystore = "/ffrun/keys"'; do
     grep -qx "$key" "$data/case_study.toml" || die "could not set '$key' in the mission copy"
 done
 
