@@ -66,8 +66,10 @@ def fly(mission: Mission, controller: str, feedforward: bool, run_in_s: float, d
     return run_tracking(mission, factory, ref, run_in_s + duration_s, start="hover", seed=seed)
 
 
-def plot_fig4(results: dict[str, TrackingResult], t_from: float, path: str, mission: Mission) -> None:
-    """The paper's Fig. 4: reference and flown paths (x–y), ‖e_p‖ over time, and f_ext that drives it."""
+def plot_fig4(results: dict[str, TrackingResult], t_from: float, path: str, mission: Mission,
+              reference: RunInReference) -> None:
+    """The paper's Fig. 4: reference and flown paths (x–y), ‖e_p‖ over time, and what drives the error
+    (reference jerk, external force)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -92,13 +94,17 @@ def plot_fig4(results: dict[str, TrackingResult], t_from: float, path: str, miss
     ax1.grid(True, which="both", alpha=0.3)
     ax1.legend(loc="best")
     w = first.window(t_from)
-    f = np.array([mission.disturbances.force.value(t) for t in w.time_s])
-    for k, axis in enumerate("xyz"):
-        ax2.plot(w.time_s - t_from, f[:, k], lw=0.9, label=f"f_ext,{axis}")
-    ax2.set_ylabel("f_ext (N)")
+    jerk = np.array([np.linalg.norm(reference.sample(t).position[3]) for t in w.time_s])
+    f = np.array([np.linalg.norm(mission.disturbances.force.value(t)) for t in w.time_s])
+    ax2.plot(w.time_s - t_from, jerk, color="k", lw=0.9, label="‖j_ref‖ (m/s³)")
+    ax2.set_ylabel("‖j_ref‖ (m/s³)")
     ax2.set_xlabel("time after run-in (s)")
     ax2.grid(True, alpha=0.3)
-    ax2.legend(loc="upper right", ncol=3)
+    ax3 = ax2.twinx()
+    ax3.plot(w.time_s - t_from, f, color="tab:orange", lw=0.9, label="‖f_ext‖ (N)")
+    ax3.set_ylabel("‖f_ext‖ (N)", color="tab:orange")
+    ax2.legend(loc="upper left")
+    ax3.legend(loc="upper right")
     ax1.sharex(ax2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -156,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
                 runs[name] = fly(mission, ctrl, ff, args.run_in, duration, args.seed)
         if args.no_feedforward:
             runs["INDI, no feed-forward"] = result
-        plot_fig4(runs, args.run_in, args.plot, mission)
+        plot_fig4(runs, args.run_in, args.plot, mission, _reference(mission, args.run_in, duration))
     label = args.controller + ("-noff" if args.no_feedforward else "")
     print(f"tracking {label} {args.via}: e_p RMS {metrics['e_p_rms']:.4f} m, max {metrics['e_p_max']:.4f} m, "
           f"ISE {metrics['e_p_ise']:.4f}; e_psi RMS {metrics['e_psi_rms']:.4f} rad, max {metrics['e_psi_max']:.4f} rad; "

@@ -7,11 +7,15 @@ Usage::
 Flies the roulette benchmark (same start, run-in, window, noise and
 disturbances as ``benchmarks/tracking.py``) for every combination of the
 surface pole λ (``(s + λ)³``: λ0 = λ³, λ1 = 3λ², λ2 = 3λ), the switching
-gain η, the boundary layer φ and two inner-loop gain sets, and reports the
+gain η, the boundary layer φ, the feedback-snap bound and two inner-loop gain sets, and reports the
 best e_p RMS. A candidate counts only if it is also stable (e_p RMS below
 1 m) with another noise seed and with the sinusoidal disturbances switched
-off, so the pick is not a lucky run at the edge of stability (λ = 8 flies
-the disturbed roulette but diverges in calm air). Writes one flat JSON object (the best candidate and its
+off, and keeps a hovering vehicle within 1 m under 1, 2 and 3 N steps, so
+the pick is not a lucky run at the edge of stability (without the snap bound
+λ = 8 flew the disturbed roulette but diverged in calm air). The grid here
+is the last, refined one; earlier coarser grids (λ 5–10, η 10–60, φ 0.5–2,
+snap bound 75–150 or none, the INDI inner gains as well as the REFERENCE.md
+ones) pointed to this corner, and the REFERENCE.md inner gains always won. Writes one flat JSON object (the best candidate and its
 figures) and prints a one-line summary.
 """
 
@@ -41,18 +45,30 @@ INNER_SETS: dict[str, tuple[list[float], list[float]]] = {
 """Inner-loop (K_ξ, K_Ω) candidates: the INDI defaults and the third-party values quoted in REFERENCE.md."""
 
 
-def _score(mission: Mission, lam: float, eta: float, phi: float, inner: str, seed: int | None,
+def _score(mission: Mission, lam: float, eta: float, phi: float, snap: float, inner: str, seed: int | None,
            run_in: float, duration: float, calm: bool = False) -> dict[str, float]:
     kxi, kom = INNER_SETS[inner]
     if calm:
         zero = Sinusoid3(np.zeros(3), np.zeros(3), np.zeros(3))
         mission = replace(mission, disturbances=Disturbances(zero, zero))
     gains = replace(mission.controller.smc, surface=np.array([lam ** 3, 3 * lam ** 2, 3 * lam]),
-                    switching_gain=np.full(3, eta), boundary_layer=phi, k_xi=np.array(kxi), k_omega=np.array(kom))
+                    switching_gain=np.full(3, eta), boundary_layer=phi, max_feedback_snap_m_s4=snap, k_xi=np.array(kxi), k_omega=np.array(kom))
     m = replace(mission, controller=replace(mission.controller, smc=gains))
     ref = RunInReference(RouletteReference.from_mission(m.reference), 0.0, run_in, duration)
     r = run_tracking(m, smc_factory(), ref, run_in + duration, seed=seed)
     return tracking_metrics(r.window(run_in))
+
+
+def _survives_step(mission: Mission, lam: float, eta: float, phi: float, snap: float, inner: str) -> bool:
+    """Whether the candidate keeps a hovering vehicle within 1 m under 1, 2 and 3 N steps (no divergence)."""
+    from benchmarks.step_disturbance import step_response
+
+    kxi, kom = INNER_SETS[inner]
+    gains = replace(mission.controller.smc, surface=np.array([lam ** 3, 3 * lam ** 2, 3 * lam]),
+                    switching_gain=np.full(3, eta), boundary_layer=phi, max_feedback_snap_m_s4=snap,
+                    k_xi=np.array(kxi), k_omega=np.array(kom))
+    m = replace(mission, controller=replace(mission.controller, smc=gains))
+    return all(step_response(m, "smc", f, 0, False, duration_s=4.0)["peak_deviation_m"] < 1.0 for f in (1.0, 2.0, 3.0))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,21 +90,23 @@ def main(argv: list[str] | None = None) -> int:
     duration = mission.sim.duration_s if args.duration is None else args.duration
     best: tuple[float, dict[str, object]] | None = None
     tried = 0
-    for lam, eta, phi, inner in itertools.product((6.0, 7.0, 8.0, 9.0, 10.0), (10.0, 30.0, 60.0), (0.5, 1.0, 2.0),
-                                                   tuple(INNER_SETS)):
+    for lam, eta, phi, snap, inner in itertools.product((8.0, 9.0, 10.0), (60.0, 120.0), (1.0, 2.0),
+                                                         (100.0, 150.0), ("ref_inner",)):
         tried += 1
-        m0 = _score(mission, lam, eta, phi, inner, None, args.run_in, duration)
+        m0 = _score(mission, lam, eta, phi, snap, inner, None, args.run_in, duration)
         if not m0["e_p_rms"] < 1.0:
             continue
         if best is not None and m0["e_p_rms"] >= best[0]:
             continue
-        m1 = _score(mission, lam, eta, phi, inner, mission.sim.seed + 1000, args.run_in, duration)
+        m1 = _score(mission, lam, eta, phi, snap, inner, mission.sim.seed + 1000, args.run_in, duration)
         if not m1["e_p_rms"] < 1.0:
             continue
-        m2 = _score(mission, lam, eta, phi, inner, None, args.run_in, duration, calm=True)
+        m2 = _score(mission, lam, eta, phi, snap, inner, None, args.run_in, duration, calm=True)
         if not m2["e_p_rms"] < 1.0:
             continue
-        best = (m0["e_p_rms"], {"lambda": lam, "eta": eta, "phi": phi, "inner": inner, **m0,
+        if not _survives_step(mission, lam, eta, phi, snap, inner):
+            continue
+        best = (m0["e_p_rms"], {"lambda": lam, "eta": eta, "phi": phi, "max_feedback_snap": snap, "inner": inner, **m0,
                                 "e_p_rms_other_seed": m1["e_p_rms"], "e_p_rms_without_disturbances": m2["e_p_rms"]})
     if best is None:
         print("tune_smc.py: no stable candidate", file=sys.stderr)
@@ -96,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     out = {"benchmark": "tune_smc", "mission": mission.name, "candidates": tried, **best[1]}
     Path(args.json).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     b = best[1]
-    print(f"tune_smc: best of {tried}: lambda {b['lambda']}, eta {b['eta']}, phi {b['phi']}, {b['inner']}: "
+    print(f"tune_smc: best of {tried}: lambda {b['lambda']}, eta {b['eta']}, phi {b['phi']}, "
+          f"snap bound {b['max_feedback_snap']}, {b['inner']}: "
           f"e_p RMS {b['e_p_rms']:.4f} m (other seed {b['e_p_rms_other_seed']:.4f} m, "
           f"calm {b['e_p_rms_without_disturbances']:.4f} m)")
     return 0

@@ -56,6 +56,9 @@ class SmcGains:
     """Body-rate gain of the inner loop (1/s)."""
     filter_cutoff_hz: float = 30.0
     """Cut-off of the Butterworth filters on IMU and rotor speeds (Hz), as INDI's."""
+    max_feedback_snap_m_s4: float = 150.0
+    """Bound on the feedback part of the snap command ‖s_c − s_ref‖ (m/s⁴): the SMC's counterpart of INDI's
+    feedback-acceleration bound, against wind-up after a large error."""
 
 
 @dataclass(frozen=True)
@@ -86,18 +89,19 @@ def parse_controller(t: TableReader) -> ControllerConfig:
         k_omega=_diag(it, "k_omega", [25.0, 25.0, 30.0]),
         filter_cutoff_hz=it.float("filter_cutoff_hz", 30.0, positive=True),
         feedforward=it.bool("feedforward", True),
-        max_feedback_acceleration_m_s2=it.float("max_feedback_acceleration_m_s2", 4.0, positive=True),
+        max_feedback_acceleration_m_s2=it.float("max_feedback_acceleration_m_s2", 3.0, positive=True),
         motor_speed_gain=it.float("motor_speed_gain", 3.0, minimum=0.0, maximum=20.0),
     )
     it.finish()
     st = t.table_reader("smc", required=False)
     smc = SmcGains(
-        surface=st.vector("surface", 3, [512.0, 192.0, 24.0], minimum=0.0),
-        switching_gain=_diag(st, "switching_gain", [30.0, 30.0, 30.0]),
-        boundary_layer=st.float("boundary_layer", 0.5, positive=True),
+        surface=st.vector("surface", 3, [1000.0, 300.0, 30.0], minimum=0.0),
+        switching_gain=_diag(st, "switching_gain", [120.0, 120.0, 120.0]),
+        boundary_layer=st.float("boundary_layer", 2.0, positive=True),
         k_xi=_diag(st, "k_xi", [175.0, 175.0, 82.0]),
         k_omega=_diag(st, "k_omega", [19.0, 19.5, 19.2]),
         filter_cutoff_hz=st.float("filter_cutoff_hz", 30.0, positive=True),
+        max_feedback_snap_m_s4=st.float("max_feedback_snap_m_s4", 150.0, positive=True),
     )
     st.finish()
     t.finish()

@@ -78,7 +78,7 @@ def _sat(x: float) -> float:
 @njit(cache=True)
 def _smc_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np.ndarray, quat: np.ndarray,
                 rotor: np.ndarray, ref_p: np.ndarray, ref_yaw: np.ndarray, lam: np.ndarray, eta: np.ndarray,
-                phi: float, kxi: np.ndarray, kom: np.ndarray, h: float, mass: float, inertia: np.ndarray,
+                phi: float, max_fb: float, kxi: np.ndarray, kom: np.ndarray, h: float, mass: float, inertia: np.ndarray,
                 g1: np.ndarray, g1inv: np.ndarray, g2: np.ndarray, tau_m: float, wmin: float, wmax: float,
                 kf: float, tmax: float, tmin: float, max_tilt: float, latency: float,
                 fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fstate: np.ndarray, fy: np.ndarray, fdy: np.ndarray,
@@ -118,7 +118,12 @@ def _smc_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np.
         e3 = ref_p[3, i] - jerk[i]
         s = e3 + lam[2] * e2 + lam[1] * e1 + lam[0] * e0
         s_out[i] = s
-        snap_c[i] = ref_p[4, i] + lam[2] * e3 + lam[1] * e2 + lam[0] * e1 + eta[i] * _sat(s / phi)
+        snap_c[i] = lam[2] * e3 + lam[1] * e2 + lam[0] * e1 + eta[i] * _sat(s / phi)
+    nfb = _norm(snap_c)
+    if nfb > max_fb:
+        snap_c *= max_fb / nfb
+    for i in range(3):
+        snap_c[i] += ref_p[4, i]
     # dynamic extension: j̇_c = s_c, ṫ_c = j_c, with anti-windup on both
     for i in range(3):
         j_c[i] += h * snap_c[i]
@@ -246,7 +251,7 @@ class SmcController:
                     np.ascontiguousarray(m.rotor_speeds_rad_s, dtype=float),
                     np.ascontiguousarray(reference.position, dtype=float),
                     np.ascontiguousarray(reference.yaw, dtype=float), self._lam, self._eta,
-                    float(self.gains.boundary_layer), self._kxi, self._kom, 1.0 / self.control_rate_hz,
+                    float(self.gains.boundary_layer), float(self.gains.max_feedback_snap_m_s4), self._kxi, self._kom, 1.0 / self.control_rate_hz,
                     float(v.mass_kg), self._inertia, self._g1, self._g1inv, self._g2, float(v.motor_time_constant_s),
                     float(v.rotor_speed_min_rad_s), float(v.rotor_speed_max_rad_s), float(v.thrust_coefficient),
                     self._tmax, self._tmin, float(v.max_tilt_rad), self.pose_latency_s, self._fa, self._fb, self._fc, self._fstate,

@@ -48,15 +48,17 @@ def test_indi_tracks_the_roulette_to_centimetres(short_runs: dict[str, dict[str,
 def test_feedforward_ablation_and_smc_are_clearly_worse(short_runs: dict[str, dict[str, float]]) -> None:
     indi = short_runs["indi"]["e_p_rms"]
     assert short_runs["noff"]["e_p_rms"] > 3.0 * indi
-    assert short_runs["smc"]["e_p_rms"] > 3.0 * indi
-    assert short_runs["smc"]["e_p_rms"] < 0.2  # a working baseline, not a diverging one
+    assert short_runs["smc"]["e_p_rms"] > 2.0 * indi
+    assert short_runs["smc"]["e_p_rms"] < 0.06  # a working, tuned baseline, not a diverging one
 
 
-def test_step_force_in_hover_is_rejected() -> None:
-    res = step_response(load_mission(MISSION), "indi", 3.0, 0, with_sinusoids=False, duration_s=3.0)
-    # the vehicle's attitude authority bounds the peak from below at ≈ 0.1 m (docs/control.md); keep it there
-    assert res["peak_deviation_m"] < 0.13
-    assert res["deviation_2s_after_m"] < 0.01
+@pytest.mark.parametrize("force_n, axis", [(3.0, 0), (2.0, 1), (1.0, 0)])
+def test_step_force_in_hover_is_rejected_without_a_limit_cycle(force_n: float, axis: int) -> None:
+    res = step_response(load_mission(MISSION), "indi", force_n, axis, with_sinusoids=False, duration_s=3.0)
+    # the vehicle's attitude authority bounds the 3 N peak from below at ≈ 8 cm (docs/control.md)
+    assert res["peak_deviation_m"] < 0.13 * force_n / 3.0 + 0.01
+    # settled, not ringing: a too-stiff outer loop turns the saturated attitude loop into a limit cycle
+    assert res["deviation_2s_after_m"] < 0.005
     assert res["deviation_before_step_m"] < 0.005
 
 
