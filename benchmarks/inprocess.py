@@ -27,6 +27,7 @@ from ffcommon.mission import Mission
 from ffcommon.quaternion import to_rotation_matrix
 from ffcommon.reference import ReferenceSample
 from onboard.controllers import make_controller
+from onboard.flatness import state_from_flat
 from onboard.trajectories import ReferenceSource
 from simlink.world import World
 
@@ -170,9 +171,10 @@ def run_tracking(mission: Mission, controller_factory: ControllerFactory, refere
     start
         ``"hover"``: the vehicle starts hovering (armed, rotors at hover
         speed, level, at rest) at the reference position at t = 0.
-        ``"on_trajectory"``: the same, plus the reference velocity (the
-        simulator places vehicles level, so the attitude is not on the
-        trajectory unless the reference acceleration is zero).
+        ``"on_trajectory"``: at the reference's position, velocity,
+        flat attitude and body rates at t = 0 (:func:`onboard.flatness.state_from_flat`);
+        the rotors still start at the hover speed, so the first ~20 ms carry a
+        thrust transient when the reference asks for more than 1 g.
     vehicle_id
         Which team member flies (default: the leader).
     seed
@@ -189,8 +191,12 @@ def run_tracking(mission: Mission, controller_factory: ControllerFactory, refere
     world = World(mission, [vid], seed=seed)
     r0 = reference.sample(0.0)
     p0 = np.asarray(r0.position, dtype=float)
-    world.set_initial_state(vid, p0[0], yaw_rad=float(r0.yaw[0]),
-                            velocity_ned=p0[1] if start == "on_trajectory" else None, hover=True)
+    if start == "on_trajectory":
+        flat = state_from_flat(r0)
+        world.set_initial_state(vid, p0[0], velocity_ned=p0[1], hover=True, quaternion=flat.quaternion,
+                                body_rates_frd=flat.body_rates)
+    else:
+        world.set_initial_state(vid, p0[0], yaw_rad=float(r0.yaw[0]), hover=True)
     controller = controller_factory(mission)
     controller.reset(world.sensors(vid))
     n = int(round(duration_s / world.control_period_s))

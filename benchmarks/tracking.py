@@ -45,6 +45,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", required=True, metavar="OUT", help="write the flat JSON result here")
     p.add_argument("--plot", metavar="PNG", help="draw Fig. 4 (INDI vs SMC) here")
     p.add_argument("--run-in", type=float, default=4.0, metavar="S", help="time-warp run-in from hover (s)")
+    p.add_argument("--start", choices=("hover", "on-trajectory"), default="hover",
+                   help="hover at the first point + run-in (default), or placed on the curve at t = 0 "
+                        "(flat attitude and rates, no run-in)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="measured window after the run-in (s); default sim.duration_s")
     p.add_argument("--seed", type=int, default=None, help="sensor-noise seed (default: the mission's)")
@@ -59,15 +62,21 @@ def _reference(mission: Mission, run_in_s: float, duration_s: float) -> RunInRef
 
 
 def fly(mission: Mission, controller: str, feedforward: bool, run_in_s: float, duration_s: float,
-        seed: int | None) -> TrackingResult:
-    """Run one closed loop in process (hover start, run-in, then ``duration_s`` on the curve)."""
-    ref = _reference(mission, run_in_s, duration_s)
+        seed: int | None, on_trajectory: bool = False) -> TrackingResult:
+    """Run one closed loop in process: hover start, run-in, then ``duration_s`` on the curve; or, with
+    ``on_trajectory``, ``duration_s`` on the curve from a start on it (``run_in_s`` is then ignored)."""
     factory = smc_factory() if controller == "smc" else indi_factory(feedforward=feedforward)
+    if on_trajectory:
+        if mission.reference is None:
+            raise FormflightError(f"{mission.path}: the mission has no [reference] table to track")
+        return run_tracking(mission, factory, RouletteReference.from_mission(mission.reference), duration_s,
+                            start="on_trajectory", seed=seed)
+    ref = _reference(mission, run_in_s, duration_s)
     return run_tracking(mission, factory, ref, run_in_s + duration_s, start="hover", seed=seed)
 
 
 def plot_fig4(results: dict[str, TrackingResult], t_from: float, path: str, mission: Mission,
-              reference: RunInReference) -> None:
+              reference: RunInReference | RouletteReference) -> None:
     """The paper's Fig. 4: reference and flown paths (x–y), ‖e_p‖ over time, and what drives the error
     (reference jerk, external force)."""
     import matplotlib
@@ -131,11 +140,13 @@ def main(argv: list[str] | None = None) -> int:
         if not duration > 0.0:
             print(f"tracking.py: --duration must be > 0 s, got {duration}", file=sys.stderr)
             return EXIT_USAGE
-        result = fly(mission, args.controller, not args.no_feedforward, args.run_in, duration, args.seed)
+        on_traj = args.start == "on-trajectory"
+        t_from = 0.0 if on_traj else args.run_in
+        result = fly(mission, args.controller, not args.no_feedforward, args.run_in, duration, args.seed, on_traj)
     except FormflightError as exc:
         print(f"tracking.py: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    window = result.window(args.run_in)
+    window = result.window(t_from)
     metrics = tracking_metrics(window)
     full = tracking_metrics(result)
     out: dict[str, object] = {
@@ -144,8 +155,9 @@ def main(argv: list[str] | None = None) -> int:
         "controller": args.controller,
         "feedforward": bool(args.controller == "indi" and not args.no_feedforward),
         "via": args.via,
-        "start": "hover at the first curve point, C4 time-warp run-in",
-        "run_in_s": args.run_in,
+        "start": ("on the curve at t = 0 (flat attitude and rates)" if on_traj
+                  else "hover at the first curve point, C4 time-warp run-in"),
+        "run_in_s": 0.0 if on_traj else args.run_in,
         "seed": mission.sim.seed if args.seed is None else args.seed,
         **metrics,
         "e_p_max_including_run_in": full["e_p_max"],
@@ -159,11 +171,13 @@ def main(argv: list[str] | None = None) -> int:
             if ctrl == args.controller and ff == (not args.no_feedforward or ctrl == "smc"):
                 runs[name] = result
             else:
-                runs[name] = fly(mission, ctrl, ff, args.run_in, duration, args.seed)
+                runs[name] = fly(mission, ctrl, ff, args.run_in, duration, args.seed, on_traj)
         if args.no_feedforward:
             runs["INDI, no feed-forward"] = result
-        plot_fig4(runs, args.run_in, args.plot, mission, _reference(mission, args.run_in, duration))
-    label = args.controller + ("-noff" if args.no_feedforward else "")
+        plot_fig4(runs, t_from, args.plot, mission,
+                  RouletteReference.from_mission(mission.reference) if on_traj
+                  else _reference(mission, args.run_in, duration))
+    label = args.controller + ("-noff" if args.no_feedforward else "") + (" on-trajectory" if on_traj else "")
     print(f"tracking {label} {args.via}: e_p RMS {metrics['e_p_rms']:.4f} m, max {metrics['e_p_max']:.4f} m, "
           f"ISE {metrics['e_p_ise']:.4f}; e_psi RMS {metrics['e_psi_rms']:.4f} rad, max {metrics['e_psi_max']:.4f} rad; "
           f"tilt {metrics['max_tilt_rad']:.2f} rad, thrust {metrics['max_thrust_fraction']:.2f}, "

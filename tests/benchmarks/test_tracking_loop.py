@@ -93,3 +93,12 @@ def test_cli_writes_one_flat_json_object(tmp_path: Path) -> None:
         assert isinstance(data[key], float) and np.isfinite(data[key])
     assert all(not isinstance(v, (dict, list)) for v in data.values())
     assert data["e_p_rms"] < 0.03
+
+
+def test_indi_started_on_the_trajectory_absorbs_the_thrust_transient() -> None:
+    m = load_mission(MISSION)
+    r = run_tracking(m, indi_factory(), RouletteReference.from_mission(m.reference), 2.0, start="on_trajectory")
+    assert r.tilt_rad[0] > 0.9  # really placed on the curve, tilted, not level
+    metrics = tracking_metrics(r)
+    assert metrics["e_p_max"] < 0.04
+    assert metrics["e_p_rms"] < 0.02
