@@ -126,8 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         mission = load_mission(args.mission)
         if args.via == "sitl":
-            print("tracking.py: --via sitl needs the onboard agent process (issue 6), which is not in this tree yet; "
-                  "use --via inprocess", file=sys.stderr)
+            print("tracking.py: --via sitl (the controller inside the onboard agent process against simlink over the "
+                  "HIL wire, issue 6) is not wired into this benchmark yet; use --via inprocess", file=sys.stderr)
             return EXIT_USAGE
         if args.no_feedforward and args.controller != "indi":
             print("tracking.py: --no-feedforward is the INDI ablation; it does not apply to --controller smc",
