@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The paper's case study in Docker containers, checked against the paper.
 #
-#   docker/run_case_study.sh [--keep]
+#   docker/run_case_study.sh [--keep] [--no-build]
 #
 # 1. base image: $FF_BASE_IMAGE if set, else local/debian:bookworm, made with
 #    debootstrap from the Debian mirror apt already uses when it is missing
@@ -14,6 +14,7 @@
 #    collision, reconstruction < 1e-3 m within 2 s, all in target, leader
 #    e_p RMS <= 0.0372 m, no vehicle lost);
 # 5. removes the containers (always) and, unless --keep, the shared folder.
+# --no-build flies an existing $FF_IMAGE instead of steps 1-2.
 #
 # Environment: FF_BASE_IMAGE (base image), FF_IMAGE (tag to build, default
 # formflight:case-study), FF_DEBIAN_MIRROR (debootstrap mirror), FF_DATA
@@ -27,10 +28,12 @@ set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/.." && pwd)"
 keep=0
+build=1
 for arg in "$@"; do
     case "$arg" in
         --keep) keep=1 ;;
-        -h|--help) sed -n '2,24p' "$0"; exit 0 ;;
+        --no-build) build=0 ;;
+        -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
         *) echo "run_case_study: unknown argument '$arg' (try --help)" >&2; exit 2 ;;
     esac
 done
@@ -114,7 +117,10 @@ debian_mirror() {
 }
 
 # 1. base image
-if [ -z "${FF_BASE_IMAGE:-}" ] && ! docker image inspect "$base" >/dev/null 2>&1; then
+if [ "$build" -eq 0 ]; then
+    docker image inspect "$image" >/dev/null 2>&1 || die "--no-build: no image $image"
+    timing[base_image]=0
+elif [ -z "${FF_BASE_IMAGE:-}" ] && ! docker image inspect "$base" >/dev/null 2>&1; then
     command -v debootstrap >/dev/null || die "debootstrap is not installed (apt-get install debootstrap)"
     begin base_image
     rootfs="$(mktemp -d /tmp/ff-rootfs.XXXXXX)"
@@ -139,11 +145,15 @@ for bundle in "${PIP_CERT:-}" "${SSL_CERT_FILE:-}"; do
         break
     fi
 done
-begin image_build
-DOCKER_BUILDKIT=0 docker build --network host --build-arg "BASE_IMAGE=$base" -t "$image" "$root" \
-    >"$data/build.log" 2>&1 || die "docker build failed, see $data/build.log"
+if [ "$build" -eq 1 ]; then
+    begin image_build
+    DOCKER_BUILDKIT=0 docker build --network host --build-arg "BASE_IMAGE=$base" -t "$image" "$root" \
+        >"$data/build.log" 2>&1 || die "docker build failed, see $data/build.log"
+    end image_build
+else
+    timing[image_build]=0
+fi
 rm -f "$ca_copy"
-end image_build
 
 # 3. the case study in containers
 sed -e "s/^hil_base_port = .*/hil_base_port = $port/" \
