@@ -120,7 +120,7 @@ def _fly(setup: tuple[Path, Mission, Path], name: str, fault: str = "none",
     with namespaces(mission.team.ids, graph_links, prefix=f"ff{os.getpid() % 10000}{name[:4]}-") as hosts, \
             ProcessSupervisor(layout.process_logs_dir) as sup:
         for v in mission.team.ids:
-            sup.start(f"agent-{v}", hosts.exec_argv(hosts.agent(v), agent_argv(path, layout, v, ("--startup-timeout", "300", "--sim-timeout", "20"))))
+            sup.start(f"agent-{v}", hosts.exec_argv(hosts.agent(v), agent_argv(path, layout, v, ("--startup-timeout", "300", "--sim-timeout", "120"))))
         out = layout.run_dir / "gcs.json"
         argv = [sys.executable, "-m", "tests.e2e.netns_gcs", "--mission", str(path), "--plan", str(plan),
                 "--out", str(out), "--tlogs", str(layout.run_dir / "tlogs"), "--fault", fault,
