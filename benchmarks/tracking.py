@@ -51,6 +51,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="measured window after the run-in (s); default sim.duration_s")
     p.add_argument("--seed", type=int, default=None, help="sensor-noise seed (default: the mission's)")
+    p.add_argument("--base-port", type=int, default=31000, metavar="PORT",
+                   help="--via sitl: HIL port base (GCS +100, zenoh +200)")
     return p
 
 
@@ -125,10 +127,6 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         mission = load_mission(args.mission)
-        if args.via == "sitl":
-            print("tracking.py: --via sitl (the controller inside the onboard agent process against simlink over the "
-                  "HIL wire, issue 6) is not wired into this benchmark yet; use --via inprocess", file=sys.stderr)
-            return EXIT_USAGE
         if args.no_feedforward and args.controller != "indi":
             print("tracking.py: --no-feedforward is the INDI ablation; it does not apply to --controller smc",
                   file=sys.stderr)
@@ -142,7 +140,27 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
         on_traj = args.start == "on-trajectory"
         t_from = 0.0 if on_traj else args.run_in
-        result = fly(mission, args.controller, not args.no_feedforward, args.run_in, duration, args.seed, on_traj)
+        if args.via == "sitl" and on_traj:
+            print("tracking.py: --via sitl starts from a take-off and hover; --start on-trajectory is in-process only",
+                  file=sys.stderr)
+            return EXIT_USAGE
+        sitl_extra: dict[str, object] = {}
+        if args.via == "sitl":
+            from benchmarks.tracking_sitl import fly_sitl
+            sitl = fly_sitl(Path(args.mission), args.controller, not args.no_feedforward, args.run_in, duration,
+                            args.seed, base_port=args.base_port)
+            result = sitl.result
+            inproc = tracking_metrics(fly(mission, args.controller, not args.no_feedforward, args.run_in, duration,
+                                          args.seed).window(t_from))
+            sitl_extra = {"fit_error_m": sitl.fit_error_m, "fit_yaw_error_rad": sitl.fit_yaw_error_rad,
+                          "segments": sitl.n_segments, "trajectory_file_bytes": sitl.file_bytes,
+                          "formation_start_vehicle_time_s": sitl.formation_start_s,
+                          "saturation_source": "ground-truth commands at 0 or 1 (the agent logs no diagnostics)"}
+            for key in ("e_p_rms", "e_p_max", "e_p_ise", "e_psi_rms", "e_psi_max", "e_psi_ise"):
+                sitl_extra[f"inprocess_{key}"] = inproc[key]
+            sitl_extra["inprocess_controller_update_us"] = inproc["controller_update_us"]
+        else:
+            result = fly(mission, args.controller, not args.no_feedforward, args.run_in, duration, args.seed, on_traj)
     except FormflightError as exc:
         print(f"tracking.py: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -162,7 +180,15 @@ def main(argv: list[str] | None = None) -> int:
         **metrics,
         "e_p_max_including_run_in": full["e_p_max"],
         "e_psi_max_including_run_in": full["e_psi_max"],
+        **sitl_extra,
     }
+    if args.via == "sitl":
+        # the agent process does not report its controller's compute time
+        for key in ("controller_update_us", "controller_update_us_p99"):
+            out.pop(key)
+        for key in ("e_p_rms", "e_p_max", "e_p_ise", "e_psi_rms", "e_psi_max", "e_psi_ise"):
+            ref = float(sitl_extra[f"inprocess_{key}"])
+            out[f"sitl_over_inprocess_{key}"] = float(metrics[key]) / ref if ref > 0.0 else None
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     if args.plot:
@@ -181,7 +207,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"tracking {label} {args.via}: e_p RMS {metrics['e_p_rms']:.4f} m, max {metrics['e_p_max']:.4f} m, "
           f"ISE {metrics['e_p_ise']:.4f}; e_psi RMS {metrics['e_psi_rms']:.4f} rad, max {metrics['e_psi_max']:.4f} rad; "
           f"tilt {metrics['max_tilt_rad']:.2f} rad, thrust {metrics['max_thrust_fraction']:.2f}, "
-          f"saturated {metrics['saturation_time_s']:.2f} s; update {metrics['controller_update_us']:.1f} us")
+          f"saturated {metrics['saturation_time_s']:.2f} s; update {metrics['controller_update_us']:.1f} us"
+          + (f"; in-process e_p RMS {sitl_extra['inprocess_e_p_rms']:.4f} m, fit error {sitl_extra['fit_error_m']:.1e} m"
+             if sitl_extra else ""))
     return 0
 
 

@@ -1,0 +1,50 @@
+"""``benchmarks/tracking.py --via sitl``: the roulette flown by the onboard agent process against simlink.
+
+A short flight (4 s run-in + 8 s of curve) in lockstep; ports 31500-31799.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.inprocess import indi_factory, run_tracking, tracking_metrics
+from benchmarks.tracking_sitl import fit_error, fly_sitl, hermite_polynomial
+from ffcommon.mission import load_mission
+from onboard.trajectories import RouletteReference, RunInReference
+
+ROOT = Path(__file__).resolve().parents[2]
+ROULETTE = ROOT / "missions" / "roulette.toml"
+RUN_IN_S = 4.0
+CURVE_S = 8.0
+TABLE_I_INDI_E_P_RMS_M = 0.0372
+"""The paper's INDI e_p RMS on the roulette (REFERENCE.md): the bound to beat."""
+
+
+def test_hermite_fit_of_the_run_in_reference_is_far_below_a_millimetre() -> None:
+    mission = load_mission(ROULETTE)
+    ref = RunInReference(RouletteReference.from_mission(mission.reference), 0.0, RUN_IN_S, 2.0)
+    poly = hermite_polynomial(ref, 0.0, ref.end_time_s, 0.2)
+    assert poly.n_segments == 30 and poly.order == 9
+    ep, ey = fit_error(poly, ref, 0.0, n=601)
+    assert ep < 1e-8 and ey < 1e-12
+    t = 5.05  # inside a segment: velocity to snap match too
+    np.testing.assert_allclose(poly.evaluate(t, 4)[:, :3], ref.sample(t).position, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_sitl_tracking_meets_table_i_and_agrees_with_inprocess(tmp_path: Path) -> None:
+    sitl = fly_sitl(ROULETTE, "indi", True, RUN_IN_S, CURVE_S, None, base_port=31500, work_dir=tmp_path)
+    assert sitl.fit_error_m < 1e-6
+    got = tracking_metrics(sitl.result.window(RUN_IN_S))
+    assert got["duration_s"] == pytest.approx(CURVE_S, abs=0.005)
+    mission = load_mission(ROULETTE)
+    ref = RunInReference(RouletteReference.from_mission(mission.reference), 0.0, RUN_IN_S, CURVE_S)
+    inproc = tracking_metrics(run_tracking(mission, indi_factory(), ref, RUN_IN_S + CURVE_S).window(RUN_IN_S))
+    assert got["e_p_rms"] <= TABLE_I_INDI_E_P_RMS_M
+    # the SITL loop carries the wire's float32 / integer-rpm quantisation and starts from a real take-off
+    assert got["e_p_rms"] == pytest.approx(inproc["e_p_rms"], rel=0.25)
+    assert got["e_p_max"] == pytest.approx(inproc["e_p_max"], rel=0.35)
+    assert got["e_psi_rms"] < 0.05
