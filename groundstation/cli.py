@@ -304,8 +304,14 @@ def _fly_supervised(mission_path: str, mission: Mission, files: "PlanFiles", lay
         except GroundStationError as exc:
             click.secho(f"gcs: error: {exc}", fg="red", err=True)
             code = EXIT_BAD_INPUT
-        sup.stop_all()
+        # the simulator and the agents write their compressed logs on SIGTERM: on a loaded host that
+        # takes longer than the supervisor's default 3 s, and a SIGKILL leaves a truncated ground truth
+        sup.stop_all(grace_s=STOP_GRACE_S)
     return times, code
+
+
+STOP_GRACE_S = 60.0
+"""Wall time the processes of a SITL run get, after SIGTERM, to write their logs and exit (s)."""
 
 
 def _check_external(mission: Mission, layout: "SitlLayout", realtime: bool) -> None:
