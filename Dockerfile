@@ -20,7 +20,7 @@ ENV PATH=/opt/formflight/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     MPLBACKEND=Agg \
     MPLCONFIGDIR=/tmp/matplotlib \
-    NUMBA_CACHE_DIR=/tmp/numba
+    NUMBA_CACHE_DIR=/opt/formflight/numba-cache
 WORKDIR /ffrun
 CMD ["gcs", "--help"]
 
@@ -39,5 +39,7 @@ RUN set -eux; \
     python3 -m venv /opt/formflight; \
     /opt/formflight/bin/pip install --no-cache-dir --disable-pip-version-check /src; \
     install -m 0755 /src/docker/simlink-gate.sh /opt/formflight/bin/simlink-gate; \
+    /opt/formflight/bin/python /src/docker/warm_numba.py /src/missions/case_study.toml; \
+    chmod -R a+rwX /opt/formflight/numba-cache; \
     rm -rf /src; \
     /opt/formflight/bin/gcs --version
