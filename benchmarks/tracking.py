@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
         sitl_extra: dict[str, object] = {}
         if args.via == "sitl":
-            from benchmarks.tracking_sitl import fly_sitl
+            from benchmarks.tracking_sitl import advance_disturbances, fly_sitl
             sitl = fly_sitl(Path(args.mission), args.controller, not args.no_feedforward, args.run_in, duration,
                             args.seed, base_port=args.base_port)
             result = sitl.result
@@ -159,6 +159,11 @@ def main(argv: list[str] | None = None) -> int:
             for key in ("e_p_rms", "e_p_max", "e_p_ise", "e_psi_rms", "e_psi_max", "e_psi_ise"):
                 sitl_extra[f"inprocess_{key}"] = inproc[key]
             sitl_extra["inprocess_controller_update_us"] = inproc["controller_update_us"]
+            # the same in-process loop meeting the disturbance at the SITL flight's phase (curve flown later)
+            aligned = tracking_metrics(fly(advance_disturbances(mission, sitl.formation_start_s), args.controller,
+                                           not args.no_feedforward, args.run_in, duration, args.seed).window(t_from))
+            for key in ("e_p_rms", "e_p_max", "e_p_ise", "e_psi_rms", "e_psi_max", "e_psi_ise"):
+                sitl_extra[f"inprocess_same_disturbance_{key}"] = aligned[key]
         else:
             result = fly(mission, args.controller, not args.no_feedforward, args.run_in, duration, args.seed, on_traj)
     except FormflightError as exc:
@@ -189,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
         for key in ("e_p_rms", "e_p_max", "e_p_ise", "e_psi_rms", "e_psi_max", "e_psi_ise"):
             ref = float(sitl_extra[f"inprocess_{key}"])
             out[f"sitl_over_inprocess_{key}"] = float(metrics[key]) / ref if ref > 0.0 else None
+            ref = float(sitl_extra[f"inprocess_same_disturbance_{key}"])
+            out[f"sitl_over_inprocess_same_disturbance_{key}"] = float(metrics[key]) / ref if ref > 0.0 else None
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
     if args.plot:
@@ -208,7 +215,9 @@ def main(argv: list[str] | None = None) -> int:
           f"ISE {metrics['e_p_ise']:.4f}; e_psi RMS {metrics['e_psi_rms']:.4f} rad, max {metrics['e_psi_max']:.4f} rad; "
           f"tilt {metrics['max_tilt_rad']:.2f} rad, thrust {metrics['max_thrust_fraction']:.2f}, "
           f"saturated {metrics['saturation_time_s']:.2f} s; update {metrics['controller_update_us']:.1f} us"
-          + (f"; in-process e_p RMS {sitl_extra['inprocess_e_p_rms']:.4f} m, fit error {sitl_extra['fit_error_m']:.1e} m"
+          + (f"; in-process e_p RMS {sitl_extra['inprocess_e_p_rms']:.4f} m "
+             f"({sitl_extra['inprocess_same_disturbance_e_p_rms']:.4f} m with the disturbance at the SITL phase), "
+             f"fit error {sitl_extra['fit_error_m']:.1e} m"
              if sitl_extra else ""))
     return 0
 

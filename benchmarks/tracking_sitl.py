@@ -13,6 +13,7 @@ comparable with ``--via inprocess``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import tempfile
@@ -24,7 +25,7 @@ import numpy as np
 from benchmarks.inprocess import TrackingResult, flat_heading
 from ffcommon import gcslink
 from ffcommon.errors import FormflightError
-from ffcommon.mission import Mission, load_mission
+from ffcommon.mission import Mission, Sinusoid3, load_mission
 from ffcommon.polynomial import PiecewisePolynomial
 from ffcommon.trajfile import TrajectoryFile, encode
 from groundstation.mission_control import MissionControl
@@ -120,6 +121,23 @@ def fit_error(poly: PiecewisePolynomial, reference: ReferenceSource, t0: float, 
         ep = max(ep, float(np.linalg.norm(v[:3] - r.position[0])))
         ey = max(ey, abs(float(v[3] - r.yaw[0])))
     return ep, ey
+
+
+def advance_disturbances(mission: Mission, dt_s: float) -> Mission:
+    """``mission`` with f_ext and μ_ext advanced by ``dt_s``: their value at t is the original one at t + ``dt_s``.
+
+    The sinusoids are functions of simulation time, and the SITL flight
+    starts the run-in ``formation_start_s`` later than the in-process run
+    (take-off and settle first); an in-process run of this mission with
+    ``dt_s = formation_start_s`` therefore meets the disturbance the SITL vehicle met.
+    """
+    d = mission.disturbances
+
+    def advanced(s: Sinusoid3) -> Sinusoid3:
+        return dataclasses.replace(s, phase_rad=s.phase_rad + 2.0 * np.pi * s.frequency_hz * dt_s)
+
+    return dataclasses.replace(mission, disturbances=dataclasses.replace(d, force=advanced(d.force),
+                                                                         moment=advanced(d.moment)))
 
 
 def sitl_mission_text(source: Path, run_dir: Path, base_port: int, start_ned: np.ndarray,

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from benchmarks.inprocess import indi_factory, run_tracking, tracking_metrics
-from benchmarks.tracking_sitl import fit_error, fly_sitl, hermite_polynomial
+from benchmarks.tracking_sitl import advance_disturbances, fit_error, fly_sitl, hermite_polynomial
 from ffcommon.mission import load_mission
 from onboard.trajectories import RouletteReference, RunInReference
 
@@ -44,7 +44,23 @@ def test_sitl_tracking_meets_table_i_and_agrees_with_inprocess(tmp_path: Path) -
     ref = RunInReference(RouletteReference.from_mission(mission.reference), 0.0, RUN_IN_S, CURVE_S)
     inproc = tracking_metrics(run_tracking(mission, indi_factory(), ref, RUN_IN_S + CURVE_S).window(RUN_IN_S))
     assert got["e_p_rms"] <= TABLE_I_INDI_E_P_RMS_M
-    # the SITL loop carries the wire's float32 / integer-rpm quantisation and starts from a real take-off
+    # the curve is flown 7 s later in SITL (take-off, settle), so f_ext and μ_ext meet it at another phase
+    assert sitl.formation_start_s == pytest.approx(7.0)
     assert got["e_p_rms"] == pytest.approx(inproc["e_p_rms"], rel=0.25)
     assert got["e_p_max"] == pytest.approx(inproc["e_p_max"], rel=0.35)
-    assert got["e_psi_rms"] < 0.05
+    # at the same disturbance phase the process loop reproduces the in-process one closely
+    same = tracking_metrics(run_tracking(advance_disturbances(mission, sitl.formation_start_s), indi_factory(), ref,
+                                         RUN_IN_S + CURVE_S).window(RUN_IN_S))
+    assert got["e_p_rms"] == pytest.approx(same["e_p_rms"], rel=0.05)
+    assert got["e_p_max"] == pytest.approx(same["e_p_max"], rel=0.05)
+    assert got["e_psi_rms"] == pytest.approx(same["e_psi_rms"], rel=0.15)
+
+
+def test_advanced_disturbances_are_the_original_ones_later() -> None:
+    mission = load_mission(ROULETTE)
+    moved = advance_disturbances(mission, 7.0)
+    for t in (0.0, 1.3, 4.0):
+        np.testing.assert_allclose(moved.disturbances.force.value(t), mission.disturbances.force.value(t + 7.0),
+                                   atol=1e-12)
+        np.testing.assert_allclose(moved.disturbances.moment.value(t), mission.disturbances.moment.value(t + 7.0),
+                                   atol=1e-12)
