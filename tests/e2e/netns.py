@@ -81,6 +81,8 @@ class Hosts:
     made: list[str] = field(default_factory=list)
     """Namespaces created so far (what :meth:`destroy` removes)."""
     _emulator: subprocess.Popen | None = None
+    _impaired: tuple[tuple[int, int], ...] = ()
+    """Links currently routed through the emulator."""
 
     # -- names ---------------------------------------------------------------------------
     @property
@@ -168,7 +170,7 @@ class Hosts:
 
     def restore(self) -> str:
         """Route the impaired links back over their veths and stop the emulator; returns its counts line."""
-        for a, b in getattr(self, "_impaired", ()):
+        for a, b in self._impaired:
             for x, y in ((a, b), (b, a)):
                 _ip("-n", self.agent(x), "route", "replace", f"{agent_address(y)}/32", "dev", f"z{y}")
         self._impaired = ()
