@@ -183,16 +183,18 @@ class FlightCore:
             self.health_status = self.health.assess(now, est, neighbours)
             self._last_ff = self.observer.feedforward()
         phases = self.phases
-        was_idle = phases.phase == Phase.IDLE
+        was_flying = phases.drive() == Drive.FLY
         phases.tick(now, meas.position_ned, gcs_alive=gcs_alive, observer_ok=self.health_status.converged,
                     measured_yaw=to_euler_zyx(meas.quaternion)[2])
-        if was_idle and phases.phase != Phase.IDLE:  # armed by a scheduled take-off
-            self.controller.reset(meas)
         events = tuple(phases.events)
         phases.events.clear()
         ref = phases.reference(now, self._last_ff)
         drive = phases.drive()
         if drive == Drive.FLY and ref is not None:
+            if not was_flying:
+                # the climb begins: the filters start from this period's measurement, with the rotors
+                # already idling (a reset at arming would see them stopped: zero thrust to divide by)
+                self.controller.reset(meas)
             u = self.controller.update(meas, ref)
         else:
             u = np.zeros(4)
