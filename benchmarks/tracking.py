@@ -156,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
                           "segments": sitl.n_segments, "trajectory_file_bytes": sitl.file_bytes,
                           "formation_start_vehicle_time_s": sitl.formation_start_s,
                           "saturation_source": "ground-truth commands at 0 or 1 (the agent logs no diagnostics)"}
-            for key in ("e_p_rms", "e_p_max", "e_p_ise", "e_psi_rms", "e_psi_max", "e_psi_ise"):
+            for key in ("e_p_rms", "e_p_max", "e_p_ise", "e_psi_rms", "e_psi_max", "e_psi_ise", "max_tilt_rad",
+                        "max_thrust_fraction", "saturation_time_s"):
                 sitl_extra[f"inprocess_{key}"] = inproc[key]
             sitl_extra["inprocess_controller_update_us"] = inproc["controller_update_us"]
             # the same in-process loop meeting the disturbance at the SITL flight's phase (curve flown later)

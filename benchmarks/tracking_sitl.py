@@ -30,7 +30,7 @@ from ffcommon.polynomial import PiecewisePolynomial
 from ffcommon.trajfile import TrajectoryFile, encode
 from groundstation.mission_control import MissionControl
 from groundstation.sitl import SitlLayout, ensure_keys, start_agents, start_simulator
-from groundstation.supervisor import ProcessSupervisor
+from groundstation.supervisor import ChildDied, ProcessSupervisor
 from onboard.trajectories import ReferenceSource, RouletteReference, RunInReference
 from simlink.groundtruth import load_groundtruth
 
@@ -270,6 +270,8 @@ def fly_sitl(mission_path: Path, controller: str, feedforward: bool, run_in_s: f
             rc = sup.children[-1].process.poll()
             if rc != 0:
                 raise SitlTrackingError(f"simlink exited with status {rc}: {sup.tail(sup.children[-1])}")
+        except ChildDied as exc:
+            raise SitlTrackingError(f"SITL process died during the tracking flight: {exc}") from None
         finally:
             mc.close()
             sup.stop_all()

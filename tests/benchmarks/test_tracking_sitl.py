@@ -64,3 +64,24 @@ def test_advanced_disturbances_are_the_original_ones_later() -> None:
                                    atol=1e-12)
         np.testing.assert_allclose(moved.disturbances.moment.value(t), mission.disturbances.moment.value(t + 7.0),
                                    atol=1e-12)
+
+
+def test_sitl_refuses_an_on_trajectory_start(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from benchmarks.tracking import main
+
+    rc = main(["--mission", str(ROULETTE), "--via", "sitl", "--start", "on-trajectory",
+               "--json", str(tmp_path / "out.json")])
+    assert rc == 2
+    assert "on-trajectory is in-process only" in capsys.readouterr().err
+    assert not (tmp_path / "out.json").exists()
+
+
+def test_sitl_mission_copy_starts_on_the_ground_below_the_curve(tmp_path: Path) -> None:
+    from benchmarks.tracking_sitl import sitl_mission_text
+
+    text = sitl_mission_text(ROULETTE, tmp_path, 31900, np.array([7.8, -0.45, -4.0]), False, 5)
+    (tmp_path / "m.toml").write_text(text, encoding="utf-8")
+    m = load_mission(tmp_path / "m.toml")
+    np.testing.assert_allclose(m.team.member(1).initial_position_m, [7.8, -0.45, 0.0])
+    assert m.team.member(1).gcs_port == 32001 and not m.controller.indi.feedforward and m.sim.seed == 5
+    assert m.security.keystore == tmp_path / "keys"
