@@ -195,7 +195,14 @@ class FlightCore:
                 # the climb begins: the filters start from this period's measurement, with the rotors
                 # already idling (a reset at arming would see them stopped: zero thrust to divide by)
                 self.controller.reset(meas)
-            u = self.controller.update(meas, ref)
+            try:
+                u = self.controller.update(meas, ref)
+            except ArithmeticError as exc:
+                # a degenerate filter state (e.g. zero filtered thrust) must not kill the vehicle's agent:
+                # restart the filters on this measurement and say so
+                self.phases.events.append(f"controller restarted at t = {now:.3f} s ({type(exc).__name__})")
+                self.controller.reset(meas)
+                u = self.controller.update(meas, ref)
         else:
             u = np.zeros(4)
         if self.is_leader:
