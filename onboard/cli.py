@@ -48,7 +48,7 @@ def _host_port(value: str | None, default_host: str, default_port: int) -> tuple
 @click.option("--startup-timeout", type=float, default=60.0, show_default=True,
               help="Seconds to wait for the simulator's first sensor frame.")
 @click.option("--sim-timeout", type=float, default=None,
-              help="Seconds without sensor frames before the simulator link is lost (default: the mission's lost_timeout_s + 1).")
+              help="Seconds without sensor frames before the simulator link is lost (default: 10, or the mission's lost_timeout_s + 1 if longer).")
 def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | None, gcs_host: str | None,
          no_signing: bool, controller: str | None, no_zenoh: bool, zenoh_auth: str, staging: str | None,
          log_dir: str | None, startup_timeout: float, sim_timeout: float | None) -> None:
@@ -70,7 +70,7 @@ def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | No
             staging_dir=staging_dir, log_dir=Path(log_dir) if log_dir else None,
             controller=controller or mission.controller.kind, zenoh=not no_zenoh, zenoh_auth=zenoh_auth,
             startup_timeout_s=startup_timeout,
-            sim_timeout_s=sim_timeout if sim_timeout is not None else mission.sim.lost_timeout_s + 1.0)
+            sim_timeout_s=sim_timeout if sim_timeout is not None else max(10.0, mission.sim.lost_timeout_s + 1.0))
         agent = Agent(mission, vehicle_id, options)
     except click.ClickException:
         raise

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ffcommon.actuators import normalised_command
 from ffcommon.measurement import Measurement
 from ffcommon.mission import Mission
 from ffcommon.polynomial import PiecewisePolynomial
@@ -198,11 +199,15 @@ class FlightCore:
             try:
                 u = self.controller.update(meas, ref)
             except ArithmeticError as exc:
-                # a degenerate filter state (e.g. zero filtered thrust) must not kill the vehicle's agent:
-                # restart the filters on this measurement and say so
+                # a degenerate filter state must not kill the vehicle's agent: restart the filters on this
+                # measurement; if the kernel still fails, hold hover thrust for this period. Both are reported.
                 self.phases.events.append(f"controller restarted at t = {now:.3f} s ({type(exc).__name__})")
                 self.controller.reset(meas)
-                u = self.controller.update(meas, ref)
+                try:
+                    u = self.controller.update(meas, ref)
+                except ArithmeticError:
+                    u = normalised_command(np.full(4, self.mission.vehicle.hover_rotor_speed_rad_s),
+                                           self.mission.vehicle)
         else:
             u = np.zeros(4)
         if self.is_leader:
