@@ -210,8 +210,10 @@ def dispatch(mission_path: str, plan_dir: str, tlog_dir: str, connect_timeout: f
                    "simulator waits for RUN/simulator.go (see docker/compose.yaml, docs/docker.md).")
 @click.option("--connect-timeout", type=click.FloatRange(min=0.1), default=60.0, show_default=True,
               help="Seconds to wait for every agent's heartbeat.")
+@click.option("--plan", "plan_dir", type=click.Path(file_okay=False), default=None,
+              help="Fly this plan directory (from 'gcs plan') instead of planning; with it a lockstep run repeats exactly.")
 def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None, no_report: bool,
-        external: bool, connect_timeout: float) -> None:
+        external: bool, connect_timeout: float, plan_dir: str | None) -> None:
     """The main job: plan, start simlink and the agents, fly the mission in SITL, report."""
     from groundstation.errors import GroundStationError
     from groundstation.metrics import compute_metrics
@@ -228,10 +230,19 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     shutil.copyfile(mission_path, out / "mission.toml")
     for made in [] if external else ensure_keys(mission):
         _say(f"created {made}")
-    try:
-        files = plan_mission(mission, "all", mode)
-    except PlannerError as exc:
-        _fail(str(exc), EXIT_BAD_INPUT, "the plan is infeasible or unsafe as posed: change the mission and re-plan")
+    if plan_dir is not None:
+        from groundstation.planfiles import PlanDirectoryError, read_plan
+
+        try:
+            files = read_plan(Path(plan_dir), mission)
+        except PlanDirectoryError as exc:
+            _fail(str(exc), EXIT_BAD_INPUT)
+        _say(f"flying the plan in {plan_dir}")
+    else:
+        try:
+            files = plan_mission(mission, "all", mode)
+        except PlannerError as exc:
+            _fail(str(exc), EXIT_BAD_INPUT, "the plan is infeasible or unsafe as posed: change the mission and re-plan")
     write_plan(out / "plan", files)
     duration = files.formation_duration_s() + files.mission_duration_s() + 120.0
 

@@ -21,9 +21,10 @@ WALL_CLOCK_KEYS = {"landed_s", "sim_seconds"}
 """Metrics that depend on when the GCS noticed something (landing is commanded after the run)."""
 
 
-def _run(tmp_path: Path, mission: Path, name: str) -> dict:
+def _run(tmp_path: Path, mission: Path, name: str, plan: Path | None = None) -> dict:
     out = tmp_path / name
-    proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "run", str(mission), "--out", str(out)],
+    extra = ["--plan", str(plan)] if plan is not None else []
+    proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "run", str(mission), "--out", str(out), *extra],
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr
@@ -34,7 +35,10 @@ def _run(tmp_path: Path, mission: Path, name: str) -> dict:
 def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
     tmp = tmp_path_factory.mktemp("case_study")
     mission = mission_copy(tmp, "case_study.toml", 25000)
-    return _run(tmp, mission, "run1"), _run(tmp, mission, "run2"), tmp
+    first = _run(tmp, mission, "run1")
+    # the fast planner's local search is time-boxed, so re-planning may differ under load: the repeat flies
+    # the same plan, which is what lockstep determinism is about
+    return first, _run(tmp, mission, "run2", plan=tmp / "run1" / "plan"), tmp
 
 
 def test_case_study_meets_the_paper(runs: tuple[dict, dict, Path]) -> None:
