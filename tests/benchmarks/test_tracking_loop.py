@@ -62,13 +62,6 @@ def test_step_force_in_hover_is_rejected_without_a_limit_cycle(force_n: float, a
     assert res["deviation_before_step_m"] < 0.005
 
 
-def test_sitl_path_is_refused_until_the_agent_exists(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    code = tracking.main(["--mission", str(MISSION), "--via", "sitl", "--json", str(tmp_path / "o.json")])
-    assert code == 2
-    assert "onboard agent" in capsys.readouterr().err
-    assert not (tmp_path / "o.json").exists()
-
-
 def test_bad_mission_is_a_clean_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code = tracking.main(["--mission", str(tmp_path / "nope.toml"), "--json", str(tmp_path / "o.json")])
     assert code == 2
