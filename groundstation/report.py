@@ -132,7 +132,7 @@ def write_report(run_dir: Path, mission: Mission) -> Path:
         common, ia, il = np.intersect1d(np.round(a["time_s"], 6), np.round(lead["time_s"], 6), return_indices=True)
         e = np.linalg.norm(a["estimate"][ia, :3] - lead["reference"][il, :3], axis=1)
         ok = np.isfinite(e)
-        ax.semilogy(common[ok] - tm, np.maximum(e[ok], 1e-9), color=colours[k], label=f"vehicle {v}")
+        ax.semilogy(common[ok] - tm, np.maximum(e[ok], 1e-13), color=colours[k], label=f"vehicle {v}")
     ax.axhline(1e-3, color="k", linestyle="--", linewidth=0.8, label="1 mm")
     ax.axvline(0.0, color="0.5", linewidth=0.8)
     ax.set_xlabel("time since mission start (s)")
