@@ -94,7 +94,9 @@ class MissionControl:
                                          key=gcs_signing_key(mission, vid), tlog=tlog)
             mc = cls(mission, links, say, check)
             mc._wait(lambda: all(l.telemetry.heartbeat_at_s > -math.inf for l in links.values()), timeout_s,
-                     "connect", lambda: "no heartbeat from " + mc._lagging(lambda l: l.telemetry.heartbeat_at_s > -math.inf))
+                     "connect", lambda: "no heartbeat from " + mc._lagging(lambda l: l.telemetry.heartbeat_at_s > -math.inf)
+                     + (f"; are their agents running, and do they hold the signing keys of {mission.security.keystore}? "
+                        "An agent silently drops frames signed with another key" if mission.security.signing else ""))
             if require_sensors:
                 mc._wait(lambda: all(l.telemetry.time_boot_s > 0.2 for l in links.values()), timeout_s, "connect",
                          lambda: "no telemetry with sensor data from " + mc._lagging(lambda l: l.telemetry.time_boot_s > 0.2))

@@ -32,9 +32,22 @@ def test_dispatch_flies_a_running_team(tmp_path: Path) -> None:
     layout = SitlLayout(tmp_path / "team")
     with ProcessSupervisor(layout.process_logs_dir) as sup:
         start_team(sup, path, mission, layout, duration_s=400.0)
+        # a GCS holding other keys is refused by every agent and says what to check
+        other = tmp_path / "other.toml"
+        other.write_text(path.read_text().replace(str(tmp_path / "keys"), str(tmp_path / "other_keys")))
+        assert subprocess.run([sys.executable, "-m", "groundstation.cli", "keys", str(other)],
+                              capture_output=True, timeout=120).returncode == 0
+        wrong = subprocess.run([sys.executable, "-m", "groundstation.cli", "dispatch", str(other), "--plan", str(plan),
+                                "--tlogs", str(tmp_path / "wrong_tlogs"), "--connect-timeout", "5"],
+                               capture_output=True, text=True, timeout=300)
+        assert wrong.returncode == 1 and "Traceback" not in wrong.stderr
+        assert "no heartbeat from vehicle(s) 1, 2, 3, 4, 5" in wrong.stderr and "signing keys" in wrong.stderr
         proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "dispatch", str(path), "--plan", str(plan),
                                "--tlogs", str(tmp_path / "tlogs"), "--connect-timeout", "300"],
                               capture_output=True, text=True, timeout=900)
+        sup.check()
+        status = subprocess.run([sys.executable, "-m", "groundstation.cli", "status", str(path), "--once"],
+                                capture_output=True, text=True, timeout=120)
         sup.check()
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert "every vehicle hovers at the target" in proc.stdout
@@ -45,3 +58,6 @@ def test_dispatch_flies_a_running_team(tmp_path: Path) -> None:
         phases = set(np.load(layout.agents_dir / f"agent_{v}.npz")["phase"].tolist())
         assert {Phase.FORMATION, Phase.MISSION, Phase.HOVER_TARGET, Phase.LANDING} <= phases, (v, phases)
     assert len(list((tmp_path / "tlogs").glob("vehicle_*.tlog"))) == 5
+    assert status.returncode == 0, status.stderr
+    rows = [r for r in status.stdout.splitlines() if r.strip()[:1].isdigit()]
+    assert len(rows) == 5 and all(" idle " in r and "up" in r for r in rows), status.stdout
