@@ -7,6 +7,7 @@ that a second run in lockstep gives the same metrics. Ports 25000-25999.
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -58,6 +59,14 @@ def test_case_study_meets_the_paper(runs: tuple[dict, dict, Path]) -> None:
         assert (report / name).stat().st_size > 1000, name
     tlogs = sorted((tmp / "run1" / "tlogs").glob("vehicle_*.tlog"))
     assert len(tlogs) == 5 and all(t.stat().st_size > 10000 for t in tlogs)
+    # the run's tlogs open with pymavlink's mavlogdump and hold the upload and the telemetry
+    mavlogdump = shutil.which("mavlogdump.py")
+    assert mavlogdump is not None
+    out = subprocess.run([sys.executable, mavlogdump, "--types", "FILE_TRANSFER_PROTOCOL,LOCAL_POSITION_NED",
+                          str(tlogs[0])], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert sum(" FILE_TRANSFER_PROTOCOL " in line for line in out.stdout.splitlines()) > 10
+    assert sum(" LOCAL_POSITION_NED " in line for line in out.stdout.splitlines()) > 10
 
 
 def test_lockstep_runs_repeat_exactly(runs: tuple[dict, dict, Path]) -> None:
