@@ -131,10 +131,14 @@ class ConsensusTransport:
             k = self._neighbour_keys[j]
             sample_key = k.ref if j == self._leader else k.est
             kind = Kind.REF if j == self._leader else Kind.EST
+            # indirect=False: the callback runs on zenoh's receiving thread instead of handing each
+            # sample to a Python thread of its own (one thread wake-up less per sample and period)
             self._subs[(j, "sample")] = s.declare_subscriber(
-                sample_key, self._sample_callback(j, kind), allowed_origin=zenoh.Locality.REMOTE)
+                sample_key, zenoh.handlers.Callback(self._sample_callback(j, kind), indirect=False),
+                allowed_origin=zenoh.Locality.REMOTE)
             self._subs[(j, "health")] = s.declare_subscriber(
-                k.health, self._health_callback(j), allowed_origin=zenoh.Locality.REMOTE)
+                k.health, zenoh.handlers.Callback(self._health_callback(j), indirect=False),
+                allowed_origin=zenoh.Locality.REMOTE)
         return self
 
     def close(self) -> None:
