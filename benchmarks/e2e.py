@@ -140,6 +140,7 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
     cpu0 = time.process_time()
     first: list[float] = []  # (wall, vehicle time) of the first telemetry with time > 0
     last: list[float] = []
+    cpu_at_first: dict[str, float] = {}  # CPU s per child when the loop began (start-up excluded)
     with ProcessSupervisor(layout.process_logs_dir) as sup:
         extra = ("--startup-timeout", f"{startup_timeout_s:g}")
         start_agents(sup, mission_path, mission, layout, agent_extra={v: extra for v in mission.team.ids})
@@ -154,6 +155,8 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
                 if t_vehicle > 0.0:
                     if not first:
                         first[:] = [time.monotonic(), t_vehicle]
+                        sampler.sample(force=True)
+                        cpu_at_first.update({name: u.cpu_s for name, u in sampler.usage.items()})
                     last[:] = [time.monotonic(), t_vehicle]
 
         mc = MissionControl.connect(mission, run_dir / "tlogs", lambda text: None, check=check,
@@ -182,6 +185,9 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
     sim = sampler.usage.get("simlink", ProcessUsage())
     gcs_cpu = time.process_time() - cpu0
     n = max(len(agents), 1)
+    periods = loop_sim / (1.0 / mission.sim.control_rate_hz)
+    loop_cpu = {name: u.cpu_s - cpu_at_first.get(name, 0.0) for name, u in sampler.usage.items()}
+    agent_loop_cpu = [c for name, c in loop_cpu.items() if name.startswith("agent-")]
     return {
         "metrics": metrics,
         "loop_wall_s": loop_wall,
@@ -195,6 +201,10 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
         "simlink_rss_mib": sim.hwm_kib / 1024.0,
         "gcs_cpu_s": gcs_cpu,
         "sitl_cpu_total_s": sum(u.cpu_s for u in agents) + sim.cpu_s + gcs_cpu,
+        # CPU during the closed loop only (first to last telemetry; start-up excluded), per control period
+        "agent_cpu_per_period_us": sum(agent_loop_cpu) / n / periods * 1e6 if periods > 0 else math.nan,
+        "agent_cpu_per_period_max_us": max(agent_loop_cpu, default=0.0) / periods * 1e6 if periods > 0 else math.nan,
+        "simlink_cpu_per_period_us": loop_cpu.get("simlink", 0.0) / periods * 1e6 if periods > 0 else math.nan,
     }
 
 
@@ -304,7 +314,8 @@ def summary_line(r: dict) -> str:
     if "sitl_cost_ratio" in r:
         parts.append(f"cost ratio {r['sitl_cost_ratio']:.2f} (wall), {r['sitl_cpu_ratio']:.2f} (CPU)")
     if "cpu_per_agent_s" in r:
-        parts.append(f"CPU/agent {r['cpu_per_agent_s']:.1f} s, RSS/agent {r['rss_per_agent_mib']:.0f} MiB")
+        parts.append(f"CPU/agent {r['cpu_per_agent_s']:.1f} s ({r['agent_cpu_per_period_us']:.0f} us/period in the loop, "
+                     f"simlink {r['simlink_cpu_per_period_us']:.0f} us/period), RSS/agent {r['rss_per_agent_mib']:.0f} MiB")
     parts.append(f"planning {r['planning_s']:.1f} s")
     fe = r.get("formation_error_m")
     parts.append(f"formation error {fe:.2e} m" if isinstance(fe, float) else "formation error n/a")

@@ -105,7 +105,8 @@ class Agent:
         self.core = FlightCore(mission, vehicle_id, self.failsafe, options.controller)
         """The per-period flight logic (observer, phases, controller, log), shared with in-process harnesses."""
         self.params = standard_parameters(mission, vehicle_id, self.failsafe)
-        self.params_changed = False
+        self._params_applied = -1
+        """``params.version`` the failsafe settings were last derived from."""
         self.heard_ids = self.core.heard_ids
         self.meas: Measurement | None = None
         self.now = 0.0
@@ -226,6 +227,9 @@ class Agent:
     # -- loop ------------------------------------------------------------------------------------
     def _apply_params(self) -> None:
         p = self.params
+        if p.version == self._params_applied:
+            return
+        self._params_applied = p.version
         fs = FailsafeSettings(
             gcs_loss_timeout_s=p.get("FS_GCS_TIMEOUT"), gcs_loss_action=FailsafeAction(int(p.get("FS_GCS_ACTION"))),
             observer_loss_action=FailsafeAction(int(p.get("FS_OBS_ACTION"))), hold_then_land_s=p.get("FS_HOLD_LAND_T"),
@@ -246,22 +250,30 @@ class Agent:
         """
         assert self.transport is not None
         previous = self.step_index - 1
-        waited_for = tuple(j for j in self.heard_ids if j not in self._late)
-        got = (self.transport.wait_for_step(previous + 1, waited_for, self.neighbour_wait_s)
-               if previous >= 0 else {})
-        latest = self.transport.latest()
+        late = self._late
+        waited_for = tuple(j for j in self.heard_ids if j not in late) if late else self.heard_ids
+        if previous >= 0:
+            got, latest = self.transport.wait_for_step_and_latest(previous + 1, waited_for, self.neighbour_wait_s)
+        else:
+            got, latest = {}, self.transport.latest()
+        heard = self.health.heard
         for j, s in latest.items():
-            self.health.heard(j, s.time_s)
-        timed_out = {j for j in waited_for if j not in got} if previous >= 0 else set()
-        self.neighbour_timeouts += len(timed_out)
-        if timed_out and self.neighbour_timeouts <= 5:
-            print(f"agent {self.vehicle_id}: t = {self.now:.3f} s: no step-{previous} sample from {sorted(timed_out)} "
-                  f"within {self.neighbour_wait_s:g} s; not waiting for them until they are heard again", flush=True)
-        self._late = (self._late | timed_out) - set(got)
-        for j in self._late:
-            s = latest.get(j)
-            if s is not None and HELLO_TIME_S < s.time_s < self.now - 1e-9:
-                got[j] = s
+            heard(j, s.time_s)
+        timed_out = {j for j in waited_for if j not in got} if previous >= 0 else None
+        if timed_out:
+            self.neighbour_timeouts += len(timed_out)
+            if self.neighbour_timeouts <= 5:
+                print(f"agent {self.vehicle_id}: t = {self.now:.3f} s: no step-{previous} sample from "
+                      f"{sorted(timed_out)} within {self.neighbour_wait_s:g} s; not waiting for them until they "
+                      f"are heard again", flush=True)
+            late = late | timed_out
+        if late:
+            late = late - set(got)
+            for j in late:
+                s = latest.get(j)
+                if s is not None and HELLO_TIME_S < s.time_s < self.now - 1e-9:
+                    got[j] = s
+        self._late = late
         return got
 
     def step(self, meas: Measurement) -> tuple[np.ndarray, bool]:
@@ -269,7 +281,7 @@ class Agent:
         self.meas = meas
         self.now = meas.time_s
         self.step_index = int(round(meas.time_s / self.period_s))  # the simulator's period number
-        self.server.poll()
+        self.server.send_due()  # its datagrams are read by the run loop as they arrive
         self._apply_params()
         consensus = self.transport is not None and not self.is_leader
         neighbours = self._neighbours() if consensus else None

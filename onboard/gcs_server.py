@@ -257,10 +257,14 @@ class GcsServer:
             except OSError:  # e.g. ICMP port unreachable reported on a later recv
                 continue
             handled += self._datagram(data, addr)
+        self.send_due()
+        return handled
+
+    def send_due(self) -> None:
+        """Send the telemetry that is due (without reading the socket); never blocks."""
         now = self._clock()
         if now >= self._next_due and self._peers:
             self._send_due(now)
-        return handled
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         """Send a STATUSTEXT to every peer (chunked past 50 characters, MAVLink 2 style)."""

@@ -75,6 +75,8 @@ class ParamTable:
         self._index: dict[str, int] = {}
         self._values: list[float] = []
         self._on_change: list[Callable[[str, float], None] | None] = []
+        self.version = 0
+        """Incremented by every :meth:`set`: a reader caches what it derives from the values until it changes."""
 
     def register(self, spec: ParamSpec, on_change: Callable[[str, float], None] | None = None) -> None:
         """Add a parameter; ``on_change(name, value)`` runs after each accepted set."""
@@ -130,6 +132,7 @@ class ParamTable:
             raise ParamError(name, "is read-only")
         self._check(spec, value)
         self._values[i] = float(value)
+        self.version += 1
         callback = self._on_change[i]
         if callback is not None:
             callback(name, float(value))

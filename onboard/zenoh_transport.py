@@ -99,6 +99,8 @@ class ConsensusTransport:
         self._congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._cond = threading.Condition()
         self._samples: dict[int, OrderedDict[int, SampleMessage]] = {j: OrderedDict() for j in self.heard_ids}
+        self._ids = tuple(sorted(self._samples))
+        """The heard neighbours in id order (every dict handed out is in this order)."""
         self._newest: dict[int, SampleMessage] = {}
         """Per neighbour, the kept sample with the latest timestamp (the first kept of equal ones)."""
         self._health: dict[int, HealthMessage] = {}
@@ -254,15 +256,35 @@ class ConsensusTransport:
 
         Returns the samples of that step that did arrive.
         """
-        deadline = time.monotonic() + timeout_s
+        return self.wait_for_step_and_latest(sequence, neighbours, timeout_s)[0]
+
+    def wait_for_step_and_latest(self, sequence: int, neighbours: tuple[int, ...],
+                                 timeout_s: float) -> tuple[dict[int, ReferenceSample], dict[int, ReferenceSample]]:
+        """:meth:`wait_for_step`, and :meth:`latest` taken under the same lock (one call per control period).
+
+        Returns
+        -------
+        (dict, dict)
+            The samples of step ``sequence`` that arrived, and the newest sample of every neighbour heard.
+        """
+        samples = self._samples
         with self._cond:
-            while True:
-                missing = [j for j in neighbours if sequence not in self._samples.get(j, {})]
-                remaining = deadline - time.monotonic()
-                if not missing or remaining <= 0.0:
-                    break
-                self._cond.wait(remaining)
-        return self.samples_at(sequence)
+            missing = [j for j in neighbours if sequence not in samples.get(j, ())]
+            if missing:
+                deadline = time.monotonic() + timeout_s
+                while missing:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0.0:
+                        break
+                    self._cond.wait(remaining)
+                    missing = [j for j in missing if sequence not in samples.get(j, ())]
+            got = {}
+            for j in self._ids:
+                msg = samples[j].get(sequence)
+                if msg is not None:
+                    got[j] = msg.sample
+            newest = self._newest
+            return got, {j: newest[j].sample for j in self._ids if j in newest}
 
     # -- send ----------------------------------------------------------------
     def publish(self, sequence: int, sample: ReferenceSample, converged: bool) -> None:
