@@ -34,6 +34,9 @@ from onboard.zenoh_security import Auth, agent_keys, session_config
 
 Clock = Callable[[], float]
 """Receiver's vehicle time (s)."""
+_FIRST_PAUSE_S = 20e-6
+"""First sleep of a reader waiting for a neighbour's sample (s); doubles up to ``_MAX_PAUSE_S``."""
+_MAX_PAUSE_S = 1e-3
 
 
 @dataclass
@@ -97,7 +100,7 @@ class ConsensusTransport:
         self._history = history
         self._max_latencies = max_latencies
         self._congestion = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
-        self._cond = threading.Condition()
+        self._lock = threading.Lock()
         self._samples: dict[int, OrderedDict[int, SampleMessage]] = {j: OrderedDict() for j in self.heard_ids}
         self._ids = tuple(sorted(self._samples))
         """The heard neighbours in id order (every dict handed out is in this order)."""
@@ -105,11 +108,20 @@ class ConsensusTransport:
         """Per neighbour, the kept sample with the latest timestamp (the first kept of equal ones)."""
         self._health: dict[int, HealthMessage] = {}
         self._heard_at: dict[int, float] = {}
-        self.stats = TransportStats(received={j: 0 for j in self.heard_ids})
+        self._stats = TransportStats(received={j: 0 for j in self.heard_ids})
         self._session: zenoh.Session | None = None
         self._subs: dict[tuple[int, str], object] = {}
+        self._sample_subs: list[tuple[int, Kind, zenoh.Subscriber]] = []
+        """(neighbour, kind, subscriber with a ring channel) per heard neighbour, in id order."""
         self._pub_sample = None
         self._pub_health = None
+
+    @property
+    def stats(self) -> TransportStats:
+        """The receiver's counters, with every sample waiting in zenoh's channels taken in first."""
+        with self._lock:
+            self._drain()
+        return self._stats
 
     @property
     def config(self) -> dict:
@@ -133,11 +145,12 @@ class ConsensusTransport:
             k = self._neighbour_keys[j]
             sample_key = k.ref if j == self._leader else k.est
             kind = Kind.REF if j == self._leader else Kind.EST
-            # indirect=False: the callback runs on zenoh's receiving thread instead of handing each
-            # sample to a Python thread of its own (one thread wake-up less per sample and period)
-            self._subs[(j, "sample")] = s.declare_subscriber(
-                sample_key, zenoh.handlers.Callback(self._sample_callback(j, kind), indirect=False),
-                allowed_origin=zenoh.Locality.REMOTE)
+            # Samples wait in a ring channel inside zenoh and are read by the agent's own thread when it
+            # needs them (:meth:`_drain`): no Python callback on zenoh's receiving thread, so no GIL hand-off
+            # and no thread wake-up per sample. The ring only overflows if the reader stalls for
+            # ``history`` samples, and then drops the oldest, never blocking zenoh.
+            self._sample_subs.append((j, kind, s.declare_subscriber(
+                sample_key, zenoh.handlers.RingChannel(self._history), allowed_origin=zenoh.Locality.REMOTE)))
             self._subs[(j, "health")] = s.declare_subscriber(
                 k.health, zenoh.handlers.Callback(self._health_callback(j), indirect=False),
                 allowed_origin=zenoh.Locality.REMOTE)
@@ -174,55 +187,66 @@ class ConsensusTransport:
 
     def drop_neighbour(self, vehicle_id: int) -> None:
         """Stop listening to ``vehicle_id`` (undeclare its subscribers): cuts that data link."""
-        for topic in ("sample", "health"):
-            sub = self._subs.pop((vehicle_id, topic), None)
-            if sub is not None:
-                sub.undeclare()
+        with self._lock:
+            for j, _, sub in self._sample_subs:
+                if j == vehicle_id:
+                    sub.undeclare()
+            self._sample_subs = [entry for entry in self._sample_subs if entry[0] != vehicle_id]
+        sub = self._subs.pop((vehicle_id, "health"), None)
+        if sub is not None:
+            sub.undeclare()
 
     # -- receive -------------------------------------------------------------
-    def _sample_callback(self, j: int, kind: Kind) -> Callable[[zenoh.Sample], None]:
-        def on_sample(sample: zenoh.Sample) -> None:
-            arrived = time.time_ns()
-            try:
-                msg = decode_sample(sample.payload.to_bytes(), j, self._clock(), self._max_age, kind)
-            except WireError as exc:
-                with self._cond:
-                    self.stats.drops.add(exc.reason)
-                return
-            with self._cond:
-                buf = self._samples[j]
-                replaced = buf.get(msg.sequence)
-                buf[msg.sequence] = msg
-                evicted = replaced is not None and replaced is self._newest.get(j)
-                while len(buf) > self._history:
-                    evicted |= buf.popitem(last=False)[1] is self._newest.get(j)
-                newest = self._newest.get(j)
-                if evicted:  # rare: rescan what is kept
-                    self._newest[j] = max(buf.values(), key=lambda m: m.sample.time_s)
-                elif newest is None or msg.sample.time_s > newest.sample.time_s:
-                    self._newest[j] = msg
-                self._heard_at[j] = self._clock()
-                self.stats.received[j] += 1
-                if len(self.stats.latencies_ns) < self._max_latencies:
-                    self.stats.latencies_ns.append(arrived - msg.sent_unix_ns)
-                self._cond.notify_all()
-        return on_sample
+    def _drain(self) -> None:
+        """Take every sample waiting in the subscribers' channels into the per-neighbour buffers.
+
+        Called with ``self._lock`` held, by every reader method, in the reader's thread.
+        """
+        for j, kind, sub in self._sample_subs:
+            while True:
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                self._accept(j, kind, sample.payload.to_bytes(), time.time_ns())
+
+    def _accept(self, j: int, kind: Kind, payload: bytes, arrived_ns: int) -> None:
+        try:
+            msg = decode_sample(payload, j, self._clock(), self._max_age, kind)
+        except WireError as exc:
+            self._stats.drops.add(exc.reason)
+            return
+        buf = self._samples[j]
+        replaced = buf.get(msg.sequence)
+        buf[msg.sequence] = msg
+        newest = self._newest.get(j)
+        evicted = replaced is not None and replaced is newest
+        while len(buf) > self._history:
+            evicted |= buf.popitem(last=False)[1] is newest
+        if evicted:  # rare: rescan what is kept
+            self._newest[j] = max(buf.values(), key=lambda m: m.sample.time_s)
+        elif newest is None or msg.sample.time_s > newest.sample.time_s:
+            self._newest[j] = msg
+        self._heard_at[j] = self._clock()
+        self._stats.received[j] += 1
+        if len(self._stats.latencies_ns) < self._max_latencies:
+            self._stats.latencies_ns.append(arrived_ns - msg.sent_unix_ns)
 
     def _health_callback(self, j: int) -> Callable[[zenoh.Sample], None]:
         def on_health(sample: zenoh.Sample) -> None:
             try:
                 msg = decode_health(sample.payload.to_bytes(), j, self._clock(), self._max_age)
             except WireError as exc:
-                with self._cond:
-                    self.stats.drops.add(exc.reason)
+                with self._lock:
+                    self._stats.drops.add(exc.reason)
                 return
-            with self._cond:
+            with self._lock:
                 self._health[j] = msg
         return on_health
 
     def latest(self) -> dict[int, ReferenceSample]:
         """Newest valid sample of every neighbour heard so far (sorted by id)."""
-        with self._cond:
+        with self._lock:
+            self._drain()
             return {j: self._newest[j].sample for j in sorted(self._samples) if j in self._newest}
 
     def extrapolated(self, time_s: float) -> dict[int, ReferenceSample]:
@@ -231,23 +255,26 @@ class ConsensusTransport:
 
     def heard_at(self) -> dict[int, float]:
         """Receiver time (s) of the last valid sample per neighbour."""
-        with self._cond:
+        with self._lock:
+            self._drain()
             return dict(self._heard_at)
 
     def neighbour_health(self) -> dict[int, HealthMessage]:
         """Latest health verdict of every neighbour."""
-        with self._cond:
+        with self._lock:
             return dict(self._health)
 
     def latest_sequence(self, vehicle_id: int) -> int | None:
         """Highest step index received from ``vehicle_id`` (None before the first)."""
-        with self._cond:
+        with self._lock:
+            self._drain()
             buf = self._samples.get(vehicle_id)
             return max(buf) if buf else None
 
     def samples_at(self, sequence: int) -> dict[int, ReferenceSample]:
         """Samples of step ``sequence`` received so far (sorted by id)."""
-        with self._cond:
+        with self._lock:
+            self._drain()
             return {j: self._samples[j][sequence].sample for j in sorted(self._samples)
                     if sequence in self._samples[j]}
 
@@ -268,15 +295,25 @@ class ConsensusTransport:
             The samples of step ``sequence`` that arrived, and the newest sample of every neighbour heard.
         """
         samples = self._samples
-        with self._cond:
+        with self._lock:
+            self._drain()
             missing = [j for j in neighbours if sequence not in samples.get(j, ())]
             if missing:
                 deadline = time.monotonic() + timeout_s
+                pause = _FIRST_PAUSE_S
                 while missing:
                     remaining = deadline - time.monotonic()
                     if remaining <= 0.0:
                         break
-                    self._cond.wait(remaining)
+                    # the sample is on its way (lockstep: put before the sender answered the simulator):
+                    # let zenoh's threads run, then look again, backing off to a millisecond
+                    self._lock.release()
+                    try:
+                        time.sleep(min(pause, remaining))
+                    finally:
+                        self._lock.acquire()
+                    pause = min(2.0 * pause, _MAX_PAUSE_S)
+                    self._drain()
                     missing = [j for j in missing if sequence not in samples.get(j, ())]
             got = {}
             for j in self._ids:
@@ -292,7 +329,7 @@ class ConsensusTransport:
         flags = (FLAG_CONVERGED if converged else 0) | (FLAG_LEADER if self.is_leader else 0)
         kind = Kind.REF if self.is_leader else Kind.EST
         self._pub_sample.put(encode_sample(kind, self.vehicle_id, sequence, sample, time.time_ns(), flags))
-        self.stats.published += 1
+        self._stats.published += 1
 
     def publish_health(self, sequence: int, status: HealthStatus) -> None:
         """Put this agent's health verdict."""

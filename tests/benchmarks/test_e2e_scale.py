@@ -70,9 +70,11 @@ def test_e2e_rejects_unknown_sizes_with_one_line() -> None:
 def test_summary_line_names_the_figures() -> None:
     line = summary_line({"agents": 5, "realtime_factor": 2.0, "inprocess_realtime_factor": 3.0,
                          "sitl_cost_ratio": 1.5, "sitl_cpu_ratio": 1.2, "cpu_per_agent_s": 4.0,
-                         "rss_per_agent_mib": 200.0, "planning_s": 1.0, "formation_error_m": 1e-4,
+                         "rss_per_agent_mib": 200.0, "agent_cpu_per_period_us": 612.0,
+                         "simlink_cpu_per_period_us": 300.0, "planning_s": 1.0, "formation_error_m": 1e-4,
                          "reconstruction_error_m": 1e-9, "collisions": 0, "load_average_1min_before": 3.0})
     assert "5 agents" in line and "2.00x" in line and "1.50 (wall)" in line and "collisions 0" in line
+    assert "612 us/period" in line
 
 
 @pytest.mark.slow
