@@ -6,6 +6,7 @@ agent cannot run (no simulator), 2 for bad input (mission, keys, ports).
 
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 import tempfile
@@ -86,6 +87,9 @@ def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | No
     print(f"onboard: vehicle {vehicle_id} ({'leader' if agent.is_leader else 'follower'}), "
           f"sim {options.sim_host}:{options.sim_port}, GCS udp {options.gcs_host}:{options.gcs_port} "
           f"({'signed' if options.signing else 'unsigned'}), controller {options.controller}", flush=True)
+    # everything built so far lives for the whole flight: keep it out of the collector's scans
+    gc.collect()
+    gc.freeze()
     code = 0
     try:
         code = agent.run()

@@ -157,7 +157,11 @@ def session_config(mission_name: str, team: Team, graph: CommunicationGraph, veh
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "routing": {"peer": {"mode": "peer_to_peer"}},
         "access_control": access_control(mission_name, graph, vehicle_id, auth),
-        "transport": {"link": {"tx": {"lease": lease_ms}}},
+        # Low-latency unicast transport: a put is written to the link by the caller's thread instead of
+        # being queued for zenoh's TX thread (one thread wake-up and ~25 us of CPU less per sample,
+        # measured). It needs QoS off: one priority lane per link, which is all two topics need.
+        "transport": {"link": {"tx": {"lease": lease_ms}},
+                      "unicast": {"lowlatency": True, "qos": {"enabled": False}}},
     }
     link = cfg["transport"]["link"]
     if credentials is not None:

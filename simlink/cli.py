@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import json
 import math
 import os
@@ -309,6 +310,8 @@ def execute(args: argparse.Namespace) -> int:
             # after the hellos: the children's start-up stays out of their CPU count
             cpu_children[0] = children.cpu_seconds() if args.demo_hover else None
 
+        gc.collect()
+        gc.freeze()  # the world, sockets and codecs live for the whole run: keep them out of the collector's scans
         res = run(world, endpoint, settings, log=_Tee(log, meter), abort=abort, on_event=on_event,
                   on_start=on_start)
         summary = _summary(res, ids, endpoint, meter.summary() if meter else None, len(world.collisions), world.seed)
