@@ -33,6 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ffcommon import hilkernels
 from ffcommon.errors import FormflightError
 from ffcommon.measurement import Measurement
 
@@ -366,6 +367,11 @@ class SensorFrameDecoder:
     ODOMETRY and ESC_STATUS are remembered; a :class:`Measurement` is
     produced when a HIL_SENSOR arrives (the simulator sends it last in
     each datagram).
+
+    Frames are found, checked and unpacked by one compiled call
+    (:func:`ffcommon.hilkernels.decode_sensor_datagram`, loaded when the
+    decoder is built): the same frames, values and counters as
+    :func:`parse_frames` and :mod:`struct` give, checked in the tests.
     """
 
     def __init__(self) -> None:
@@ -373,8 +379,29 @@ class SensorFrameDecoder:
         """Receive counters."""
         self.heartbeats = 0
         """HEARTBEATs received."""
-        self._odometry: tuple = (0.0,) * 14
-        self._rpm: tuple = (0, 0, 0, 0)
+        self._state = np.zeros(hilkernels.SENSOR_STATE_LEN)
+        self._ints = np.zeros(hilkernels.SENSOR_INTS_LEN, dtype=np.int64)
+        self._pay = np.zeros(8, dtype=np.uint64).view(np.uint8)  # 8-byte aligned scratch
+        self._row = np.zeros(hilkernels.MEASUREMENT_LEN)
+        self.decode(b"\xfd")  # compile or load the kernel now, not in the first control period
+        self.stats = WireStats()
+
+    def _unpack(self, data: bytes, out: np.ndarray) -> bool:
+        """Run the kernel on one datagram, update the counters; whether it held a HIL_SENSOR."""
+        if type(data) is not bytes:
+            data = bytes(data)
+        r = hilkernels.decode_sensor_datagram(data, self._state, self._ints, self._pay, out)
+        st = self.stats
+        st.datagrams += 1
+        st.frames += r >> hilkernels.DECODED_FRAMES_SHIFT
+        if r & hilkernels.DECODED_RARE:
+            _, _, bad_crc, unknown, garbage_bytes, garbage_datagrams, heartbeats = self._ints[:7].tolist()
+            st.bad_crc += bad_crc
+            st.unknown += unknown
+            st.garbage_bytes += garbage_bytes
+            st.garbage_datagrams += garbage_datagrams
+            self.heartbeats += heartbeats
+        return bool(r & hilkernels.DECODED_SENSOR)
 
     def decode_raw(self, data: bytes) -> tuple | None:
         """The newest sample in ``data`` as plain numbers, or None.
@@ -385,36 +412,29 @@ class SensorFrameDecoder:
             ``(time_us, accel(3), gyro(3), odometry(time_us, x, y, z, qw, qx, qy, qz, vx, vy, vz, p, q, r), rpm(4))``;
             for a controller that wants no arrays.
         """
-        sample = None
-        for fr in parse_frames(data, self.stats):
-            mid = fr.msg_id
-            if mid == 107:
-                v = HIL_SENSOR.layout.unpack(fr.payload)
-                sample = (v[0], v[1:4], v[4:7])
-            elif mid == 331:
-                self._odometry = ODOMETRY.layout.unpack_from(fr.payload)[:14]
-            elif mid == 291:
-                self._rpm = ESC_STATUS.layout.unpack_from(fr.payload)[1:5]
-            elif mid == 0:
-                self.heartbeats += 1
-        if sample is None:
+        if not self._unpack(data, self._row):
             return None
-        return sample[0], sample[1], sample[2], self._odometry, self._rpm
+        s = self._state.tolist()
+        ints = self._ints.tolist()
+        if ints[13]:
+            odometry = (ints[8] & 0xFFFF_FFFF_FFFF_FFFF, *s[6:19])
+        else:
+            odometry = (0.0,) * 14
+        return ints[7] & 0xFFFF_FFFF_FFFF_FFFF, tuple(s[0:3]), tuple(s[3:6]), odometry, tuple(ints[9:13])
 
     def decode(self, data: bytes) -> Measurement | None:
         """The newest :class:`Measurement` in ``data``, or None if it held no HIL_SENSOR."""
-        raw = self.decode_raw(data)
-        if raw is None:
+        row = np.empty(hilkernels.MEASUREMENT_LEN)  # fresh: the measurement's arrays are views of it
+        if not self._unpack(data, row):
             return None
-        time_us, acc, gyro, od, rpm = raw
         return Measurement(
-            time_s=time_us * 1e-6,
-            accel_frd=np.array(acc),
-            gyro_frd=np.array(gyro),
-            position_ned=np.array(od[1:4]),
-            velocity_ned=np.array(od[8:11]),
-            quaternion=np.array(od[4:8]),
-            rotor_speeds_rad_s=np.array(rpm, dtype=float) / _RPM_PER_RAD_S,
+            time_s=self._state.item(19),
+            accel_frd=row[0:3],
+            gyro_frd=row[3:6],
+            position_ned=row[6:9],
+            velocity_ned=row[9:12],
+            quaternion=row[12:16],
+            rotor_speeds_rad_s=row[16:20],
         )
 
 
