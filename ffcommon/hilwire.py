@@ -469,6 +469,9 @@ class ActuatorEncoder:
 
     def __init__(self, system_id: int, component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER) -> None:
         self._frames = FrameEncoder(system_id, component_id)
+        self._out = np.zeros(hilkernels.ACTUATOR_FRAME_MAX, dtype=np.uint8)
+        # compile or load the kernel now, not in the first control period (into scratch: no sequence number used)
+        hilkernels.encode_actuator_controls(np.zeros_like(self._out), 0, 0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0, 0)
 
     def encode(self, time_us: int, controls: tuple[float, ...] | list[float] | np.ndarray, armed: bool,
                lockstep: bool = True) -> bytes:
@@ -489,11 +492,24 @@ class ActuatorEncoder:
             raise HilWireError(f"expected 4 rotor commands, got {len(controls)}")
         mode = MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         flags = HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
-        return self._frames.frame(HIL_ACTUATOR_CONTROLS, time_us, flags, *[float(c) for c in controls],
-                                  *_ZEROS12, mode)
+        if type(controls) is np.ndarray and controls.dtype is _FLOAT64 and controls.ndim == 1:
+            u1, u2, u3, u4 = controls.tolist()  # the same floats as float(c), without four numpy scalars
+        else:
+            u1, u2, u3, u4 = [float(c) for c in controls]
+        fr = self._frames
+        # The compiled frame is the struct one byte for byte; anything it does not take (a time that is
+        # no plain int64 >= 0, a control too large for a float32) goes the struct way, errors included.
+        if type(time_us) is int and 0 <= time_us < 1 << 63:
+            n = hilkernels.encode_actuator_controls(self._out, time_us, flags, u1, u2, u3, u4, mode, fr._seq,
+                                                    fr.system_id, fr.component_id)
+            if n > 0:
+                fr._seq = (fr._seq + 1) & 0xFF
+                return self._out[:n].tobytes()
+        return fr.frame(HIL_ACTUATOR_CONTROLS, time_us, flags, u1, u2, u3, u4, *_ZEROS12, mode)
 
 
 _ZEROS12 = (0.0,) * 12
+_FLOAT64 = np.dtype(np.float64)
 
 
 class ActuatorDecoder:
