@@ -22,18 +22,9 @@ import numba
 import numpy as np
 
 from ffcommon import hilwire
+from ffcommon.hilkernels import load_payload, next_frame, write_frame
 
 _MAX_DATAGRAM = 512  # HEARTBEAT 21 + HIL_STATE_QUATERNION 76 + ESC_STATUS 69 + ODOMETRY 245 + HIL_SENSOR 77 = 488
-
-
-def _crc_table() -> np.ndarray:
-    table = np.zeros(256, dtype=np.uint16)
-    for b in range(256):
-        # one step of the X.25 (MCRF4XX) accumulate for the byte b with crc 0
-        tmp = b & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        table[b] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return table
 
 
 class SensorBatchEncoder:
@@ -59,7 +50,6 @@ class SensorBatchEncoder:
         deg_per_m_lat = 180.0 / (math.pi * 6378137.0)
         self._geo = np.array([o.latitude_deg, o.longitude_deg, o.altitude_m, deg_per_m_lat,
                               deg_per_m_lat / math.cos(math.radians(o.latitude_deg))])
-        self._table = _crc_table()
         self._rows = [memoryview(self._out[i]) for i in range(n)]
         self.encode(0, np.tile(np.array([0.0] * 12 + [1.0, 0.0, 0.0, 0.0] + [0.0] * 4), (n, 1)),
                     np.zeros(n, dtype=bool), heartbeat=True, state_quaternion=True)  # compile now
@@ -86,35 +76,8 @@ class SensorBatchEncoder:
             One datagram per row, views into an internal buffer that the next call overwrites.
         """
         _pack_all(measurements, self._sysid, self._seq, int(time_us), bool(heartbeat), bool(state_quaternion),
-                  np.asarray(armed, dtype=np.bool_), self._geo, self._table, self._pay, self._out, self._len)
+                  np.asarray(armed, dtype=np.bool_), self._geo, self._pay, self._out, self._len)
         return [r[:k] for r, k in zip(self._rows, self._len.tolist())]
-
-
-@numba.njit(cache=True)
-def _frame(out, pos, pay, plen_full, msg_id, crc_extra, seq, sysid, compid, table):  # pragma: no cover - compiled
-    """Write one MAVLink 2 frame of payload ``pay[:plen_full]`` (trailing zeros cut) at ``out[pos]``; new pos."""
-    plen = plen_full
-    while plen > 1 and pay[plen - 1] == 0:
-        plen -= 1
-    out[pos] = 0xFD
-    out[pos + 1] = plen
-    out[pos + 2] = 0
-    out[pos + 3] = 0
-    out[pos + 4] = seq & 0xFF
-    out[pos + 5] = sysid
-    out[pos + 6] = compid
-    out[pos + 7] = msg_id & 0xFF
-    out[pos + 8] = (msg_id >> 8) & 0xFF
-    out[pos + 9] = (msg_id >> 16) & 0xFF
-    for k in range(plen):
-        out[pos + 10 + k] = pay[k]
-    crc = 0xFFFF
-    for k in range(pos + 1, pos + 10 + plen):
-        crc = ((crc >> 8) ^ table[(crc ^ out[k]) & 0xFF]) & 0xFFFF
-    crc = ((crc >> 8) ^ table[(crc ^ crc_extra) & 0xFF]) & 0xFFFF
-    out[pos + 10 + plen] = crc & 0xFF
-    out[pos + 11 + plen] = crc >> 8
-    return pos + 12 + plen
 
 
 @numba.njit(cache=True)
@@ -130,8 +93,7 @@ def _clamp16(x):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _pack_all(meas, sysid, seq, time_us, heartbeat, state_q, armed, geo, table, pay, out,
-              lengths):  # pragma: no cover - compiled
+def _pack_all(meas, sysid, seq, time_us, heartbeat, state_q, armed, geo, pay, out, lengths):  # pragma: no cover - compiled
     f32 = pay.view(np.float32)
     i32 = pay.view(np.int32)
     u32 = pay.view(np.uint32)
@@ -153,7 +115,7 @@ def _pack_all(meas, sysid, seq, time_us, heartbeat, state_q, armed, geo, table, 
             pay[6] = base
             pay[7] = 4 if armed[i] else 3
             pay[8] = 3
-            pos = _frame(row, pos, pay, 9, 0, 50, s, sysid[i], 1, table)
+            pos = write_frame(row, pos, pay, 9, 0, 50, s, sysid[i], 1)
             s += 1
         if state_q:
             pay[:64] = 0
@@ -172,14 +134,14 @@ def _pack_all(meas, sysid, seq, time_us, heartbeat, state_q, armed, geo, table, 
             u16[28] = speed
             for k in range(3):
                 i16[29 + k] = _clamp16(m[k] * mg)
-            pos = _frame(row, pos, pay, 64, 115, 4, s, sysid[i], 1, table)
+            pos = write_frame(row, pos, pay, 64, 115, 4, s, sysid[i], 1)
             s += 1
         # ESC_STATUS: time_usec, rpm[4], voltage[4], current[4], index
         pay[:57] = 0
         u64[0] = time_us
         for k in range(4):
             i32[2 + k] = _round_int(m[16 + k] * rpm_per)
-        pos = _frame(row, pos, pay, 57, 291, 10, s, sysid[i], 1, table)
+        pos = write_frame(row, pos, pay, 57, 291, 10, s, sysid[i], 1)
         s += 1
         # ODOMETRY: time_usec, xyz, q, v, rates, pose_cov[21], vel_cov[21], frame ids, reset, estimator, quality
         pay[:233] = 0
@@ -197,7 +159,7 @@ def _pack_all(meas, sysid, seq, time_us, heartbeat, state_q, armed, geo, table, 
         pay[229] = 1      # child_frame_id MAV_FRAME_LOCAL_NED (velocity frame)
         pay[231] = 6      # MAV_ESTIMATOR_TYPE_MOCAP
         pay[232] = 100    # quality
-        pos = _frame(row, pos, pay, 233, 331, 91, s, sysid[i], 1, table)
+        pos = write_frame(row, pos, pay, 233, 331, 91, s, sysid[i], 1)
         s += 1
         # HIL_SENSOR: time_usec, acc, gyro, mag, pressures, temperature, fields_updated, id
         pay[:65] = 0
@@ -205,7 +167,7 @@ def _pack_all(meas, sysid, seq, time_us, heartbeat, state_q, armed, geo, table, 
         for k in range(6):
             f32[2 + k] = m[k]
         u32[15] = 0x3F
-        pos = _frame(row, pos, pay, 65, 107, 108, s, sysid[i], 1, table)
+        pos = write_frame(row, pos, pay, 65, 107, 108, s, sysid[i], 1)
         s += 1
         seq[i] = s & 0xFF
         lengths[i] = pos
@@ -216,97 +178,64 @@ class SensorDatagramDecoder:
 
     Same result as :meth:`ffcommon.hilwire.SensorFrameDecoder.decode_raw` (checked in the tests),
     in about a microsecond: frames are found, CRC-checked (unknown ids and bad frames are counted
-    in :attr:`dropped` and skipped) and unpacked in one numba call.
+    in :attr:`dropped_bytes` and skipped) and unpacked in one numba call.
     """
 
     def __init__(self) -> None:
-        self._table = _crc_table()
         self._vals = np.zeros(21)  # time_us, acc 3, gyro 3, pos 3, vel 3, q 4, rpm 4
         self._vals[13] = 1.0
-        self._pay = np.zeros(256, dtype=np.uint8)
-        self._count = np.zeros(2, dtype=np.int64)  # frames, dropped bytes
+        self._pay = np.zeros(8, dtype=np.uint64).view(np.uint8)  # 8-byte aligned scratch
+        self._count = np.zeros(len(COUNTERS), dtype=np.int64)
         self.decode(b"\xfd")  # compile now
         self._count[:] = 0
 
     @property
     def dropped_bytes(self) -> int:
         """Bytes that were not part of a valid frame of a known message."""
-        return int(self._count[1])
+        return int(self._count[4])
 
     def decode(self, data: bytes) -> np.ndarray | None:
         """``(21,)`` [time_us, accel (3), gyro (3), position (3), velocity (3), quaternion (4), rpm (4)]
         if ``data`` held a HIL_SENSOR, else None. The array is reused by the next call."""
-        if not _unpack_sensor(np.frombuffer(data, dtype=np.uint8), self._vals, self._pay, self._table, self._count):
+        if not _unpack_sensor(np.frombuffer(data, dtype=np.uint8), self._vals, self._pay, self._count):
             return None
         return self._vals
 
 
 @numba.njit(cache=True)
-def _crc_ok(buf, start, plen, extra, table):  # pragma: no cover - compiled
-    crc = 0xFFFF
-    for k in range(start + 1, start + 10 + plen):
-        crc = ((crc >> 8) ^ table[(crc ^ buf[k]) & 0xFF]) & 0xFFFF
-    crc = ((crc >> 8) ^ table[(crc ^ extra) & 0xFF]) & 0xFFFF
-    return crc == (buf[start + 10 + plen] | (np.int64(buf[start + 11 + plen]) << 8))
-
-
-@numba.njit(cache=True)
-def _unpack_sensor(buf, vals, pay, table, count):  # pragma: no cover - compiled
+def _unpack_sensor(buf, vals, pay, count):  # pragma: no cover - compiled
+    """Frames of ``buf`` (HIL_ACTUATOR_CONTROLS counts as unknown): the sample into ``vals``; whether it had one."""
     f32 = pay.view(np.float32)
     i32 = pay.view(np.int32)
     u64 = pay.view(np.uint64)
-    n = buf.shape[0]
     pos = 0
     used = 0
     got = False
-    while pos + 12 <= n:
-        if buf[pos] != 0xFD:
-            pos += 1
-            continue
-        plen = np.int64(buf[pos + 1])
-        iflags = buf[pos + 2]
-        msg = np.int64(buf[pos + 7]) | (np.int64(buf[pos + 8]) << 8) | (np.int64(buf[pos + 9]) << 16)
-        end = pos + 12 + plen + (13 if iflags & 1 else 0)
-        if iflags & 0xFE or end > n:
-            pos += 1
-            continue
+    while True:
+        start, end, plen, msg = next_frame(buf, pos, count, False)
+        if start < 0:
+            break
         if msg == 107:
-            full, extra = 65, 108
-        elif msg == 331:
-            full, extra = 233, 91
-        elif msg == 291:
-            full, extra = 57, 10
-        elif msg == 0:
-            full, extra = 9, 50
-        elif msg == 115:
-            full, extra = 64, 4
-        else:
-            pos += 1
-            continue
-        if not _crc_ok(buf, pos, plen, extra, table):
-            pos += 1
-            continue
-        m = min(plen, full)
-        pay[:full] = 0
-        pay[:m] = buf[pos + 10:pos + 10 + m]
-        if msg == 107:
+            load_payload(buf, start, plen, pay, 32)
             vals[0] = u64[0]
             for k in range(6):
                 vals[1 + k] = f32[2 + k]
             got = True
         elif msg == 331:
+            load_payload(buf, start, plen, pay, 60)
             for k in range(3):
                 vals[7 + k] = f32[2 + k]
                 vals[10 + k] = f32[9 + k]
             for k in range(4):
                 vals[13 + k] = f32[5 + k]
         elif msg == 291:
+            load_payload(buf, start, plen, pay, 24)
             for k in range(4):
                 vals[17 + k] = i32[2 + k]
-        used += end - pos
-        count[0] += 1
+        used += end - start
+        count[1] += 1
         pos = end
-    count[1] += n - used
+    count[4] += buf.shape[0] - used
     return got
 
 
@@ -322,8 +251,7 @@ class ActuatorDatagramDecoder:
     :class:`ffcommon.hilwire.ActuatorDecoder` (checked in the tests), without per-frame Python objects."""
 
     def __init__(self) -> None:
-        self._table = _crc_table()
-        self._pay = np.zeros(88, dtype=np.uint8)
+        self._pay = np.zeros(11, dtype=np.uint64).view(np.uint8)  # 8-byte aligned scratch
         self.commands = np.zeros((MAX_COMMANDS_PER_DATAGRAM, 8))
         """Rows [time_us, u1, u2, u3, u4, armed, lockstep, system id] of the last :meth:`decode`."""
         self.counts = np.zeros(len(COUNTERS), dtype=np.int64)
@@ -336,7 +264,7 @@ class ActuatorDatagramDecoder:
 
         The commands are the first rows of :attr:`commands`, in arrival order.
         """
-        r = _unpack_actuators(np.frombuffer(data, dtype=np.uint8), self.commands, self._pay, self._table, self.counts)
+        r = _unpack_actuators(np.frombuffer(data, dtype=np.uint8), self.commands, self._pay, self.counts)
         return int(r[0]), int(r[1])
 
     def stats(self) -> hilwire.WireStats:
@@ -345,67 +273,37 @@ class ActuatorDatagramDecoder:
 
 
 @numba.njit(cache=True)
-def _unpack_actuators(buf, cmds, pay, table, count):  # pragma: no cover - compiled
+def _unpack_actuators(buf, cmds, pay, count):  # pragma: no cover - compiled
     """Frames of ``buf``: HIL_ACTUATOR_CONTROLS into ``cmds``; any known message counts as valid."""
     f32 = pay.view(np.float32)
     u64 = pay.view(np.uint64)
-    n = buf.shape[0]
     pos = 0
     used = 0
     valid = 0
     ncmd = 0
     count[0] += 1
-    while pos + 12 <= n:
-        if buf[pos] != 0xFD:
-            pos += 1
-            continue
-        plen = np.int64(buf[pos + 1])
-        iflags = buf[pos + 2]
-        msg = np.int64(buf[pos + 7]) | (np.int64(buf[pos + 8]) << 8) | (np.int64(buf[pos + 9]) << 16)
-        end = pos + 12 + plen + (13 if iflags & 1 else 0)
-        if iflags & 0xFE or end > n:
-            pos += 1
-            continue
-        if msg == 93:
-            full, extra = 81, 47
-        elif msg == 0:
-            full, extra = 9, 50
-        elif msg == 107:
-            full, extra = 65, 108
-        elif msg == 331:
-            full, extra = 233, 91
-        elif msg == 291:
-            full, extra = 57, 10
-        elif msg == 115:
-            full, extra = 64, 4
-        else:
-            count[3] += 1
-            pos += 1
-            continue
-        if not _crc_ok(buf, pos, plen, extra, table):
-            count[2] += 1
-            pos += 1
-            continue
+    while True:
+        start, end, plen, msg = next_frame(buf, pos, count, True)
+        if start < 0:
+            break
         if msg == 93:
             if ncmd == cmds.shape[0]:
-                pos += 1
+                pos = start + 1
                 continue
-            m = min(plen, full)
-            pay[:full] = 0
-            pay[:m] = buf[pos + 10:pos + 10 + m]
+            load_payload(buf, start, plen, pay, 81)
             # time_usec, flags, controls[16], mode
             cmds[ncmd, 0] = u64[0]
             for k in range(4):
                 cmds[ncmd, 1 + k] = f32[4 + k]
             cmds[ncmd, 5] = 1.0 if pay[80] & 128 else 0.0
             cmds[ncmd, 6] = 1.0 if pay[8] & 1 else 0.0
-            cmds[ncmd, 7] = buf[pos + 5]
+            cmds[ncmd, 7] = buf[start + 5]
             ncmd += 1
         valid += 1
-        used += end - pos
+        used += end - start
         pos = end
     count[1] += valid
-    count[4] += n - used
+    count[4] += buf.shape[0] - used
     if valid == 0:
         count[5] += 1
     return ncmd, valid
