@@ -395,13 +395,18 @@ class SensorFrameDecoder:
         st.datagrams += 1
         st.frames += r >> hilkernels.DECODED_FRAMES_SHIFT
         if r & hilkernels.DECODED_RARE:
-            _, _, bad_crc, unknown, garbage_bytes, garbage_datagrams, heartbeats = self._ints[:7].tolist()
-            st.bad_crc += bad_crc
-            st.unknown += unknown
-            st.garbage_bytes += garbage_bytes
-            st.garbage_datagrams += garbage_datagrams
-            self.heartbeats += heartbeats
+            self._count_rare()
         return bool(r & hilkernels.DECODED_SENSOR)
+
+    def _count_rare(self) -> None:
+        """Add the last datagram's bad, unknown and garbage counts and HEARTBEATs."""
+        _, _, bad_crc, unknown, garbage_bytes, garbage_datagrams, heartbeats = self._ints[:7].tolist()
+        st = self.stats
+        st.bad_crc += bad_crc
+        st.unknown += unknown
+        st.garbage_bytes += garbage_bytes
+        st.garbage_datagrams += garbage_datagrams
+        self.heartbeats += heartbeats
 
     def decode_raw(self, data: bytes) -> tuple | None:
         """The newest sample in ``data`` as plain numbers, or None.
@@ -424,18 +429,20 @@ class SensorFrameDecoder:
 
     def decode(self, data: bytes) -> Measurement | None:
         """The newest :class:`Measurement` in ``data``, or None if it held no HIL_SENSOR."""
+        # _unpack inlined: this runs once per control period
+        if type(data) is not bytes:
+            data = bytes(data)
         row = np.empty(hilkernels.MEASUREMENT_LEN)  # fresh: the measurement's arrays are views of it
-        if not self._unpack(data, row):
+        r = hilkernels.decode_sensor_datagram(data, self._state, self._ints, self._pay, row)
+        st = self.stats
+        st.datagrams += 1
+        st.frames += r >> hilkernels.DECODED_FRAMES_SHIFT
+        if r & hilkernels.DECODED_RARE:
+            self._count_rare()
+        if not r & hilkernels.DECODED_SENSOR:
             return None
-        return Measurement(
-            time_s=self._state.item(19),
-            accel_frd=row[0:3],
-            gyro_frd=row[3:6],
-            position_ned=row[6:9],
-            velocity_ned=row[9:12],
-            quaternion=row[12:16],
-            rotor_speeds_rad_s=row[16:20],
-        )
+        # time_s, accel_frd, gyro_frd, position_ned, velocity_ned, quaternion, rotor_speeds_rad_s
+        return Measurement(self._state.item(19), row[0:3], row[3:6], row[6:9], row[9:12], row[12:16], row[16:20])
 
 
 # --------------------------------------------------------------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import struct
 import sys
 
 import numpy as np
@@ -360,3 +361,157 @@ def test_compiled_actuator_decoder_matches_the_struct_decoder_frame_for_frame() 
             assert (int(row[0]), tuple(row[1:5]), row[5] > 0, row[6] > 0, int(row[7])) == tuple(c)
     assert compiled.stats() == reference.stats
     assert reference.stats.bad_crc > 0 and reference.stats.garbage_datagrams > 0
+
+
+# --------------------------------------------------------------------------
+# the agent's compiled paths (ffcommon.hilkernels) against the struct codec
+# --------------------------------------------------------------------------
+class _StructSensorDecoder:
+    """The agent's decoder written with parse_frames and struct: the reference of the compiled one."""
+
+    def __init__(self) -> None:
+        self.stats = hilwire.WireStats()
+        self.heartbeats = 0
+        self._odometry: tuple = (0.0,) * 14
+        self._rpm: tuple = (0, 0, 0, 0)
+
+    def decode_raw(self, data: bytes) -> tuple | None:
+        sample = None
+        for fr in hilwire.parse_frames(data, self.stats):
+            if fr.msg_id == 107:
+                v = hilwire.HIL_SENSOR.layout.unpack(fr.payload)
+                sample = (v[0], v[1:4], v[4:7])
+            elif fr.msg_id == 331:
+                self._odometry = hilwire.ODOMETRY.layout.unpack_from(fr.payload)[:14]
+            elif fr.msg_id == 291:
+                self._rpm = hilwire.ESC_STATUS.layout.unpack_from(fr.payload)[1:5]
+            elif fr.msg_id == 0:
+                self.heartbeats += 1
+        return None if sample is None else (sample[0], sample[1], sample[2], self._odometry, self._rpm)
+
+    def decode(self, data: bytes) -> Measurement | None:
+        raw = self.decode_raw(data)
+        if raw is None:
+            return None
+        time_us, acc, gyro, od, rpm = raw
+        return Measurement(time_us * 1e-6, np.array(acc), np.array(gyro), np.array(od[1:4]), np.array(od[8:11]),
+                           np.array(od[4:8]), np.array(rpm, dtype=float) / (60.0 / (2.0 * math.pi)))
+
+
+def _frame_bytes(msg_id: int, payload: bytes, crc_extra: int, iflags: int = 0) -> bytes:
+    body = bytes([len(payload), iflags, 0, 9, 3, 1, msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16]) + payload
+    return b"\xfd" + body + hilwire.x25_crc(body, crc_extra).to_bytes(2, "little")
+
+
+def _fuzz_datagrams(rng: np.random.Generator, n: int) -> list[bytes]:
+    enc = hilwire.SensorFrameEncoder(3)
+    act = hilwire.ActuatorEncoder(3)
+    out: list[bytes] = []
+    prev = b""
+    for k in range(n):
+        t = int(rng.integers(0, 2**63)) if k % 13 == 0 else 4000 * k
+        g = enc.encode(t, _measurement(rng), heartbeat=k % 5 == 0, state_quaternion=k % 3 == 0, armed=bool(k % 2))
+        kind = k % 9
+        if kind == 0:
+            d = g
+        elif kind == 1:
+            d = g[: int(rng.integers(0, len(g)))]
+        elif kind == 2:
+            b = bytearray(g)
+            for _ in range(int(rng.integers(1, 4))):
+                bit = int(rng.integers(0, 8 * len(b)))
+                b[bit // 8] ^= 1 << (bit % 8)
+            d = bytes(b)
+        elif kind == 3:
+            d = rng.integers(0, 256, int(rng.integers(0, 400)), dtype=np.uint8).tobytes()
+        elif kind == 4:
+            d = prev + b"\xfd\x01junk" + g
+        elif kind == 5:
+            d = _split(g)[-1]  # HIL_SENSOR alone
+        elif kind == 6:
+            d = act.encode(t, rng.uniform(0, 1, 4), True) + g + _frame_bytes(77, b"\x01\x02", 0)
+        elif kind == 7:  # signed frames, each with a 13-byte signature
+            parts = []
+            for f in _split(g):
+                spec = hilwire.SPECS[f[7] | (f[8] << 8) | (f[9] << 16)]
+                parts.append(_frame_bytes(spec.msg_id, f[10:-2], spec.crc_extra, hilwire.MAVLINK_IFLAG_SIGNED)
+                             + rng.integers(0, 256, 13, dtype=np.uint8).tobytes())
+            d = b"".join(parts)
+        else:  # payloads longer and shorter than the message
+            d = (_frame_bytes(291, rng.integers(0, 256, 250, dtype=np.uint8).tobytes(), 10)
+                 + _frame_bytes(331, b"\x07", 91)
+                 + _frame_bytes(107, rng.integers(0, 256, 70, dtype=np.uint8).tobytes(), 108))
+        out.append(d)
+        prev = g
+    return out
+
+
+_MEASUREMENT_FIELDS = ("accel_frd", "gyro_frd", "position_ned", "velocity_ned", "quaternion", "rotor_speeds_rad_s")
+
+
+def test_compiled_sensor_decoder_is_the_struct_decoder_bit_for_bit() -> None:
+    rng = np.random.default_rng(31)
+    data = _fuzz_datagrams(rng, 1800)
+    dec, ref = hilwire.SensorFrameDecoder(), _StructSensorDecoder()
+    raw, raw_ref = hilwire.SensorFrameDecoder(), _StructSensorDecoder()
+    kept: list[tuple[Measurement, Measurement]] = []
+    for d in data:
+        got, want = dec.decode(d), ref.decode(d)
+        assert (got is None) == (want is None)
+        if got is not None:
+            assert type(got.time_s) is float and got.time_s == want.time_s
+            for f in _MEASUREMENT_FIELDS:
+                a, b = getattr(got, f), getattr(want, f)
+                assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), f
+            kept.append((got, want))
+        r, r_ref = raw.decode_raw(d), raw_ref.decode_raw(d)
+        assert repr(r) == repr(r_ref)  # repr: NaN payloads and int/float types too
+        assert dec.stats == ref.stats and dec.heartbeats == ref.heartbeats
+    assert raw.stats == raw_ref.stats
+    s = ref.stats
+    assert s.bad_crc > 0 and s.unknown > 0 and s.garbage_datagrams > 0 and ref.heartbeats > 0
+    # every measurement owns its values: later datagrams did not overwrite earlier ones
+    for got, want in kept:
+        for f in _MEASUREMENT_FIELDS:
+            assert getattr(got, f).tobytes() == getattr(want, f).tobytes()
+
+
+def test_compiled_sensor_decoder_before_any_odometry() -> None:
+    m = _measurement(np.random.default_rng(4))
+    sensor_only = _split(hilwire.SensorFrameEncoder(1).encode(8_000, m))[-1]
+    got = hilwire.SensorFrameDecoder().decode_raw(sensor_only)
+    assert got == _StructSensorDecoder().decode_raw(sensor_only)
+    assert got[3] == (0.0,) * 14 and type(got[3][0]) is float and got[4] == (0, 0, 0, 0)
+    meas = hilwire.SensorFrameDecoder().decode(bytearray(sensor_only))  # any bytes-like datagram
+    assert meas is not None and not meas.quaternion.any() and not meas.rotor_speeds_rad_s.any()
+
+
+def test_message_layouts_of_the_kernels_are_the_specs() -> None:
+    from ffcommon.hilkernels import message_layout
+
+    for msg_id in [*range(400), 2**16 + 107, 2**24 - 1]:
+        spec = hilwire.SPECS.get(msg_id)
+        assert message_layout(msg_id) == ((spec.length, spec.crc_extra) if spec else (-1, -1)), msg_id
+
+
+def test_compiled_actuator_encoder_is_the_struct_encoder() -> None:
+    rng = np.random.default_rng(32)
+    fast = hilwire.ActuatorEncoder(system_id=6)
+    ref = hilwire.FrameEncoder(6, hilwire.MAV_COMP_ID_ONBOARD_COMPUTER)
+    inputs = [rng.uniform(0.0, 1.0, 4), [0.0] * 4, (0, 1, 0, 0), np.array([np.nan, np.inf, -0.0, 1e-40]),
+              rng.uniform(-1e3, 1e3, 4).astype(np.float32), rng.uniform(0.0, 1.0, 8)[::2], [np.float32(0.3)] * 4]
+    for k in range(600):
+        u = inputs[k % len(inputs)]
+        t = int(rng.integers(0, 2**63)) if k % 5 == 0 else 4000 * k
+        if k % 17 == 0:
+            t = 2**63 + k  # beyond int64: the struct path
+        armed, lockstep = bool(k % 2), bool(k % 3)
+        want = ref.frame(hilwire.HIL_ACTUATOR_CONTROLS, t, int(lockstep), *[float(c) for c in u], *[0.0] * 12,
+                         128 if armed else 0)
+        assert fast.encode(t, u, armed, lockstep) == want, k
+    for bad, err in (((-1, [0.5] * 4), struct.error), ((1.5, [0.5] * 4), struct.error),
+                     ((0, [1e40, 0.0, 0.0, 0.0]), OverflowError)):
+        with pytest.raises(err):
+            fast.encode(*bad, True)
+    # failed frames use no sequence number
+    assert fast.encode(0, [0.5] * 4, True)[4] == ref.frame(hilwire.HEARTBEAT, 0, 0, 0, 0, 0, 0)[4]
