@@ -14,8 +14,11 @@ The codec packs and parses with :mod:`struct` and precomputed message
 layouts instead of pymavlink's generic machinery: at thousands of messages
 per second that is the difference between a simulator that runs 20× real
 time and one that does not. ``tests/simlink/test_hilwire.py`` proves the
-frames byte-identical to pymavlink's. Layouts, rates, ids and the lockstep
-protocol are documented in ``docs/hil-wire.md``.
+frames byte-identical to pymavlink's. The agent's two per-period calls,
+:meth:`SensorFrameDecoder.decode` and :meth:`ActuatorEncoder.encode`, run
+as one compiled kernel each (:mod:`ffcommon.hilkernels`), tested value for
+value and byte for byte against this struct code. Layouts, rates, ids and
+the lockstep protocol are documented in ``docs/hil-wire.md``.
 
 The CRC is MAVLink's X.25 (CRC-16/MCRF4XX). It is the bit-reflected form of
 CRC-16/CCITT, which the standard library computes in C
