@@ -14,8 +14,11 @@ The codec packs and parses with :mod:`struct` and precomputed message
 layouts instead of pymavlink's generic machinery: at thousands of messages
 per second that is the difference between a simulator that runs 20× real
 time and one that does not. ``tests/simlink/test_hilwire.py`` proves the
-frames byte-identical to pymavlink's. Layouts, rates, ids and the lockstep
-protocol are documented in ``docs/hil-wire.md``.
+frames byte-identical to pymavlink's. The agent's two per-period calls,
+:meth:`SensorFrameDecoder.decode` and :meth:`ActuatorEncoder.encode`, run
+as one compiled kernel each (:mod:`ffcommon.hilkernels`), tested value for
+value and byte for byte against this struct code. Layouts, rates, ids and
+the lockstep protocol are documented in ``docs/hil-wire.md``.
 
 The CRC is MAVLink's X.25 (CRC-16/MCRF4XX). It is the bit-reflected form of
 CRC-16/CCITT, which the standard library computes in C
@@ -33,6 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ffcommon import hilkernels
 from ffcommon.errors import FormflightError
 from ffcommon.measurement import Measurement
 
@@ -366,6 +370,11 @@ class SensorFrameDecoder:
     ODOMETRY and ESC_STATUS are remembered; a :class:`Measurement` is
     produced when a HIL_SENSOR arrives (the simulator sends it last in
     each datagram).
+
+    Frames are found, checked and unpacked by one compiled call
+    (:func:`ffcommon.hilkernels.decode_sensor_datagram`, loaded when the
+    decoder is built): the same frames, values and counters as
+    :func:`parse_frames` and :mod:`struct` give, checked in the tests.
     """
 
     def __init__(self) -> None:
@@ -373,8 +382,34 @@ class SensorFrameDecoder:
         """Receive counters."""
         self.heartbeats = 0
         """HEARTBEATs received."""
-        self._odometry: tuple = (0.0,) * 14
-        self._rpm: tuple = (0, 0, 0, 0)
+        self._state = np.zeros(hilkernels.SENSOR_STATE_LEN)
+        self._ints = np.zeros(hilkernels.SENSOR_INTS_LEN, dtype=np.int64)
+        self._pay = np.zeros(8, dtype=np.uint64).view(np.uint8)  # 8-byte aligned scratch
+        self._row = np.zeros(hilkernels.MEASUREMENT_LEN)
+        self.decode(b"\xfd")  # compile or load the kernel now, not in the first control period
+        self.stats = WireStats()
+
+    def _unpack(self, data: bytes, out: np.ndarray) -> bool:
+        """Run the kernel on one datagram, update the counters; whether it held a HIL_SENSOR."""
+        if type(data) is not bytes:
+            data = bytes(data)
+        r = hilkernels.decode_sensor_datagram(data, self._state, self._ints, self._pay, out)
+        st = self.stats
+        st.datagrams += 1
+        st.frames += r >> hilkernels.DECODED_FRAMES_SHIFT
+        if r & hilkernels.DECODED_RARE:
+            self._count_rare()
+        return bool(r & hilkernels.DECODED_SENSOR)
+
+    def _count_rare(self) -> None:
+        """Add the last datagram's bad, unknown and garbage counts and HEARTBEATs."""
+        _, _, bad_crc, unknown, garbage_bytes, garbage_datagrams, heartbeats = self._ints[:7].tolist()
+        st = self.stats
+        st.bad_crc += bad_crc
+        st.unknown += unknown
+        st.garbage_bytes += garbage_bytes
+        st.garbage_datagrams += garbage_datagrams
+        self.heartbeats += heartbeats
 
     def decode_raw(self, data: bytes) -> tuple | None:
         """The newest sample in ``data`` as plain numbers, or None.
@@ -385,37 +420,32 @@ class SensorFrameDecoder:
             ``(time_us, accel(3), gyro(3), odometry(time_us, x, y, z, qw, qx, qy, qz, vx, vy, vz, p, q, r), rpm(4))``;
             for a controller that wants no arrays.
         """
-        sample = None
-        for fr in parse_frames(data, self.stats):
-            mid = fr.msg_id
-            if mid == 107:
-                v = HIL_SENSOR.layout.unpack(fr.payload)
-                sample = (v[0], v[1:4], v[4:7])
-            elif mid == 331:
-                self._odometry = ODOMETRY.layout.unpack_from(fr.payload)[:14]
-            elif mid == 291:
-                self._rpm = ESC_STATUS.layout.unpack_from(fr.payload)[1:5]
-            elif mid == 0:
-                self.heartbeats += 1
-        if sample is None:
+        if not self._unpack(data, self._row):
             return None
-        return sample[0], sample[1], sample[2], self._odometry, self._rpm
+        s = self._state.tolist()
+        ints = self._ints.tolist()
+        if ints[13]:
+            odometry = (ints[8] & 0xFFFF_FFFF_FFFF_FFFF, *s[6:19])
+        else:
+            odometry = (0.0,) * 14
+        return ints[7] & 0xFFFF_FFFF_FFFF_FFFF, tuple(s[0:3]), tuple(s[3:6]), odometry, tuple(ints[9:13])
 
     def decode(self, data: bytes) -> Measurement | None:
         """The newest :class:`Measurement` in ``data``, or None if it held no HIL_SENSOR."""
-        raw = self.decode_raw(data)
-        if raw is None:
+        # _unpack inlined: this runs once per control period
+        if type(data) is not bytes:
+            data = bytes(data)
+        row = np.empty(hilkernels.MEASUREMENT_LEN)  # fresh: the measurement's arrays are views of it
+        r = hilkernels.decode_sensor_datagram(data, self._state, self._ints, self._pay, row)
+        st = self.stats
+        st.datagrams += 1
+        st.frames += r >> hilkernels.DECODED_FRAMES_SHIFT
+        if r & hilkernels.DECODED_RARE:
+            self._count_rare()
+        if not r & hilkernels.DECODED_SENSOR:
             return None
-        time_us, acc, gyro, od, rpm = raw
-        return Measurement(
-            time_s=time_us * 1e-6,
-            accel_frd=np.array(acc),
-            gyro_frd=np.array(gyro),
-            position_ned=np.array(od[1:4]),
-            velocity_ned=np.array(od[8:11]),
-            quaternion=np.array(od[4:8]),
-            rotor_speeds_rad_s=np.array(rpm, dtype=float) / _RPM_PER_RAD_S,
-        )
+        # time_s, accel_frd, gyro_frd, position_ned, velocity_ned, quaternion, rotor_speeds_rad_s
+        return Measurement(self._state.item(19), row[0:3], row[3:6], row[6:9], row[9:12], row[12:16], row[16:20])
 
 
 # --------------------------------------------------------------------------
@@ -449,6 +479,9 @@ class ActuatorEncoder:
 
     def __init__(self, system_id: int, component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER) -> None:
         self._frames = FrameEncoder(system_id, component_id)
+        self._out = np.zeros(hilkernels.ACTUATOR_FRAME_MAX, dtype=np.uint8)
+        # compile or load the kernel now, not in the first control period (into scratch: no sequence number used)
+        hilkernels.encode_actuator_controls(np.zeros_like(self._out), 0, 0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0, 0)
 
     def encode(self, time_us: int, controls: tuple[float, ...] | list[float] | np.ndarray, armed: bool,
                lockstep: bool = True) -> bytes:
@@ -469,11 +502,24 @@ class ActuatorEncoder:
             raise HilWireError(f"expected 4 rotor commands, got {len(controls)}")
         mode = MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         flags = HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
-        return self._frames.frame(HIL_ACTUATOR_CONTROLS, time_us, flags, *[float(c) for c in controls],
-                                  *_ZEROS12, mode)
+        if type(controls) is np.ndarray and controls.dtype is _FLOAT64 and controls.ndim == 1:
+            u1, u2, u3, u4 = controls.tolist()  # the same floats as float(c), without four numpy scalars
+        else:
+            u1, u2, u3, u4 = [float(c) for c in controls]
+        fr = self._frames
+        # The compiled frame is the struct one byte for byte; anything it does not take (a time that is
+        # no plain int64 >= 0, a control too large for a float32) goes the struct way, errors included.
+        if type(time_us) is int and 0 <= time_us < 1 << 63:
+            n = hilkernels.encode_actuator_controls(self._out, time_us, flags, u1, u2, u3, u4, mode, fr._seq,
+                                                    fr.system_id, fr.component_id)
+            if n > 0:
+                fr._seq = (fr._seq + 1) & 0xFF
+                return self._out[:n].tobytes()
+        return fr.frame(HIL_ACTUATOR_CONTROLS, time_us, flags, u1, u2, u3, u4, *_ZEROS12, mode)
 
 
 _ZEROS12 = (0.0,) * 12
+_FLOAT64 = np.dtype(np.float64)
 
 
 class ActuatorDecoder:
