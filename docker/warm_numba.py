@@ -18,6 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from ffcommon import hilwire
 from ffcommon.mission import load_mission
 from onboard.flight import FlightCore, default_failsafe
 from simlink.hover_responder import warm_up as responder_warm_up
@@ -29,6 +30,8 @@ def main(mission_path: str) -> int:
     for vid in (mission.team.leader, mission.team.followers[0]):
         FlightCore(mission, vid, default_failsafe(mission), "indi")
     responder_warm_up(mission.vehicle)
+    hilwire.SensorFrameDecoder()  # the agent's compiled HIL codec is loaded (compiled here) when built
+    hilwire.ActuatorEncoder(mission.team.leader)
     text = Path(mission_path).read_text(encoding="utf-8")
     text = re.sub(r"(?m)^hil_base_port = .*$", "hil_base_port = 28950", text)
     with tempfile.TemporaryDirectory() as tmp:
