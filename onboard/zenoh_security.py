@@ -157,11 +157,10 @@ def session_config(mission_name: str, team: Team, graph: CommunicationGraph, veh
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "routing": {"peer": {"mode": "peer_to_peer"}},
         "access_control": access_control(mission_name, graph, vehicle_id, auth),
-        # Low-latency unicast transport: a put is written to the link by the caller's thread instead of
-        # being queued for zenoh's TX thread (one thread wake-up and ~25 us of CPU less per sample,
-        # measured). It needs QoS off: one priority lane per link, which is all two topics need.
-        "transport": {"link": {"tx": {"lease": lease_ms}},
-                      "unicast": {"lowlatency": True, "qos": {"enabled": False}}},
+        # Not the low-latency unicast transport, although it saves ~25 us of CPU per put: it writes to the
+        # link in the caller's thread, and a link cut mid-flight (tests/e2e/test_netns.py) then froze the
+        # agents at both ends in their put, i.e. in the control loop (see docs/performance.md).
+        "transport": {"link": {"tx": {"lease": lease_ms}}},
     }
     link = cfg["transport"]["link"]
     if credentials is not None:
