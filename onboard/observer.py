@@ -267,6 +267,194 @@ def _adapt_gains(delta: np.ndarray, e_top: np.ndarray, h: float, rho: float, nu:
         delta[c] = min(max(new, delta0), delta_max)
 
 
+# Layout of the observer's state vector (one array, so the compiled step takes few arguments).
+_S_POS = 0
+"""x̂ position orders 0..4 × [x, y, z], row-major (15)."""
+_S_YAW = 15
+"""ψ̂ orders 0..2 (3)."""
+_S_DELTA = 18
+"""Δ̂ per channel [x, y, z, ψ] (4)."""
+_S_ERR_POS = 22
+"""Local errors of the last step, position (15)."""
+_S_ERR_YAW = 37
+"""Local errors of the last step, yaw (3)."""
+_S_LP1 = 40
+"""First low-pass section on [snap x, y, z, ψ̈] (4)."""
+_S_LP2 = 44
+"""Second low-pass section (4)."""
+_S_OWN_RATE = 48
+"""Rate of our own highest orders from the last step (4)."""
+_S_HAS_OWN_RATE = 52
+"""1.0 when the own rate is valid (the original ``None`` otherwise)."""
+_S_SIZE = 53
+
+# Columns of the per-neighbour bookkeeping (one row per neighbour in ``weights``).
+_N_HAS_LAST = 0
+"""1.0 once a sample of this neighbour was seen."""
+_N_LAST_TIME = 1
+"""Time of the last sample seen (s)."""
+_N_HAS_RATE = 2
+"""1.0 when the rate below is valid."""
+_N_LAST_TOP = 3
+"""Highest orders [snap x, y, z, ψ̈] of the last sample (4)."""
+_N_RATE = 7
+"""Their rate by differencing (4)."""
+_N_WEIGHT = 11
+"""a_ij."""
+_N_SIZE = 12
+
+# Entries of the parameter vector of the compiled step.
+_P_K1, _P_K2, _P_ALPHA, _P_BETA, _P_RHO, _P_NU, _P_LEAK, _P_DELTA0, _P_DELTA_MAX, _P_MAX_AGE, _P_IMPLICIT, \
+    _P_LIMIT = range(12)
+_P_SIZE = 12
+
+
+@njit(cache=True)
+def _clip(x: float, lo: float, hi: float) -> float:  # pragma: no cover - compiled
+    """``np.clip`` on one number, signed zeros and NaN included (a value equal to a bound is kept)."""
+    if x != x or lo != lo or hi != hi:
+        return x + lo + hi
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@njit(cache=True)
+def _observer_step(time_s: float, h: float, g: float, n_used: int, order: np.ndarray, nb_time: np.ndarray,
+                   nb_pos: np.ndarray, nb_yaw: np.ndarray, nbs: np.ndarray, state: np.ndarray,
+                   params: np.ndarray, out_pos: np.ndarray, out_yaw: np.ndarray, ff_pos: np.ndarray,
+                   ff_yaw: np.ndarray) -> None:  # pragma: no cover - compiled
+    """One :meth:`LeaderObserver.step` (h > 0) on the state vector, in place.
+
+    The neighbours used are the rows ``order[:n_used]`` of ``nb_time`` (s), ``nb_pos`` (·, 5, 3) and
+    ``nb_yaw`` (·, 3), in the caller's order; ``nbs`` holds their rate bookkeeping and weights. The
+    arithmetic is that of the per-neighbour numpy formulation, operation by operation in the same order,
+    so the results are bit-identical to it. The new estimate is written to ``out_pos``/``out_yaw``, the
+    feed-forward (snap and ψ̈ low-passed) to ``ff_pos``/``ff_yaw``.
+    """
+    k1 = params[_P_K1]
+    k2 = params[_P_K2]
+    alpha = params[_P_ALPHA]
+    beta = params[_P_BETA]
+    rho = params[_P_RHO]
+    max_age = params[_P_MAX_AGE]
+    limit = params[_P_LIMIT]
+    implicit = params[_P_IMPLICIT] != 0.0
+    pos = state[_S_POS:_S_POS + 15].reshape((POSITION_ORDERS, 3))
+    yaw = state[_S_YAW:_S_YAW + 3]
+    delta = state[_S_DELTA:_S_DELTA + 4]
+    err_pos = state[_S_ERR_POS:_S_ERR_POS + 15].reshape((POSITION_ORDERS, 3))
+    err_yaw = state[_S_ERR_YAW:_S_ERR_YAW + 3].reshape((YAW_ORDERS, 1))
+    lp1 = state[_S_LP1:_S_LP1 + 4]
+    lp2 = state[_S_LP2:_S_LP2 + 4]
+    own_rate = state[_S_OWN_RATE:_S_OWN_RATE + 4]
+    target_p = np.zeros((POSITION_ORDERS, 3))
+    target_y = np.zeros((YAW_ORDERS, 1))
+    ext_p = np.empty((POSITION_ORDERS, 3))
+    ext_y = np.empty(YAW_ORDERS)
+    no_top = np.zeros(4)
+    top = np.empty(4)
+    d = 0.0
+    for i in range(n_used):
+        s = order[i]
+        t_s = nb_time[s]
+        p = nb_pos[s]
+        y = nb_yaw[s]
+        book = nbs[s]
+        for a in range(3):
+            top[a] = p[POSITION_ORDERS - 1, a]
+        top[3] = y[YAW_ORDERS - 1]
+        # rate of the neighbour's highest orders by differencing its last two samples
+        has_rate = False
+        if book[_N_HAS_LAST] == 0.0 or t_s < book[_N_LAST_TIME]:
+            book[_N_HAS_LAST] = 1.0
+            book[_N_LAST_TIME] = t_s
+            book[_N_HAS_RATE] = 0.0
+            for c in range(4):
+                book[_N_LAST_TOP + c] = top[c]
+        elif t_s == book[_N_LAST_TIME]:
+            has_rate = book[_N_HAS_RATE] != 0.0
+        else:
+            dt = t_s - book[_N_LAST_TIME]
+            if dt <= max_age:
+                has_rate = True
+                for c in range(4):
+                    book[_N_RATE + c] = _clip((top[c] - book[_N_LAST_TOP + c]) / dt, -limit, limit)
+            book[_N_LAST_TIME] = t_s
+            book[_N_HAS_RATE] = 1.0 if has_rate else 0.0
+            for c in range(4):
+                book[_N_LAST_TOP + c] = top[c]
+        w = book[_N_WEIGHT]
+        tau = time_s - t_s
+        if tau == 0.0:
+            for k in range(POSITION_ORDERS):
+                for a in range(3):
+                    target_p[k, a] += w * p[k, a]
+            for k in range(YAW_ORDERS):
+                target_y[k, 0] += w * y[k]
+        else:
+            rate = book[_N_RATE:_N_RATE + 4] if has_rate else no_top
+            _extrapolate_into(p, y, rate, has_rate, tau, ext_p, ext_y)
+            for k in range(POSITION_ORDERS):
+                for a in range(3):
+                    target_p[k, a] += w * ext_p[k, a]
+            for k in range(YAW_ORDERS):
+                target_y[k, 0] += w * ext_y[k]
+        d += w
+    top_before = np.empty(4)
+    for a in range(3):
+        top_before[a] = pos[POSITION_ORDERS - 1, a]
+    top_before[3] = yaw[YAW_ORDERS - 1]
+    # the linear (nilpotent) chain integrated exactly, with the neighbours' Taylor rule
+    has_own = state[_S_HAS_OWN_RATE] != 0.0 and h <= max_age
+    pred_p = np.empty((POSITION_ORDERS, 3))
+    pred_y = np.empty((YAW_ORDERS, 1))
+    _extrapolate_into(pos, yaw, own_rate if has_own else no_top, has_own, h, pred_p, pred_y[:, 0])
+    if n_used == 0:
+        # no information: dead-reckon along the estimated chain, adaptation frozen
+        pos[:, :] = pred_p
+        yaw[:] = pred_y[:, 0]
+        err_pos[:, :] = 0.0
+        err_yaw[:, :] = 0.0
+    else:
+        sg_p = np.empty(3)
+        for a in range(3):
+            sg_p[a] = rho * delta[a]
+        sg_y = np.empty(1)
+        sg_y[0] = rho * delta[3]
+        _chain_step(pos, pred_p, target_p, d, h, k1, k2, alpha, beta, sg_p, implicit, err_pos)
+        _chain_step(yaw.reshape((YAW_ORDERS, 1)), pred_y, target_y, d, h, k1, k2, alpha, beta, sg_y, implicit,
+                    err_yaw)
+        e_top = np.empty(4)
+        for a in range(3):
+            e_top[a] = err_pos[POSITION_ORDERS - 1, a]
+        e_top[3] = err_yaw[YAW_ORDERS - 1, 0]
+        _adapt_gains(delta, e_top, h, rho, params[_P_NU], params[_P_LEAK], params[_P_DELTA0],
+                     params[_P_DELTA_MAX])
+    for a in range(3):
+        top[a] = pos[POSITION_ORDERS - 1, a]
+    top[3] = yaw[YAW_ORDERS - 1]
+    if n_used > 0 and h <= max_age:
+        for c in range(4):
+            own_rate[c] = _clip((top[c] - top_before[c]) / h, -limit, limit)
+        state[_S_HAS_OWN_RATE] = 1.0
+    else:
+        state[_S_HAS_OWN_RATE] = 0.0
+    for c in range(4):
+        lp1[c] += g * (top[c] - lp1[c])
+    for c in range(4):
+        lp2[c] += g * (lp1[c] - lp2[c])
+    out_pos[:, :] = pos
+    out_yaw[:] = yaw
+    ff_pos[:, :] = pos
+    ff_yaw[:] = yaw
+    for a in range(3):
+        ff_pos[POSITION_ORDERS - 1, a] = lp2[a]
+    ff_yaw[YAW_ORDERS - 1] = lp2[3]
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels now, not inside the first control step."""
     xhat = np.zeros((2, 1))
@@ -277,6 +465,9 @@ def warm_up() -> None:
     p, y = np.zeros((5, 3)), np.zeros(3)
     _extrapolate_into(p, y, _NO_TOP, False, 0.004, p.copy(), y.copy())
     _extrapolate_into(p, y, np.zeros(4), True, 0.004, p.copy(), y.copy())
+    _observer_step(0.004, 0.004, 0.1, 1, np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros((1, 5, 3)),
+                   np.zeros((1, 3)), np.ones((1, _N_SIZE)), np.zeros(_S_SIZE), np.ones(_P_SIZE),
+                   p.copy(), y.copy(), p.copy(), y.copy())
 
 
 class LeaderObserver:
@@ -289,7 +480,8 @@ class LeaderObserver:
     initial
         Initial estimate x̂(0) (any value; e.g. zeros, or the formation point at rest).
     weights
-        a_ij for every agent j this follower hears (leader included), normally 1.
+        a_ij for every agent j this follower hears (leader included), normally 1; fixed for the
+        observer's life.
     """
 
     def __init__(self, config: ObserverConfig, initial: ReferenceSample,
@@ -301,21 +493,41 @@ class LeaderObserver:
                 raise ValueError(f"weight a_ij of neighbour {j} must be finite and > 0, got {w}")
         self.config = config
         self.weights = dict(weights)
-        self._alpha = config.m / config.n
-        self._beta = config.n / config.m
         self._implicit = config.scheme == "implicit"
         self.time_s = float(initial.time_s)
-        self._pos = np.array(initial.position, dtype=float).reshape(POSITION_ORDERS, 3)
-        self._yaw = np.array(initial.yaw, dtype=float).reshape(YAW_ORDERS, 1)
-        self._delta = np.full(4, config.delta0)
-        self._err_pos = np.zeros((POSITION_ORDERS, 3))
-        self._err_yaw = np.zeros((YAW_ORDERS, 1))
+        # all per-period state lives in a few preallocated arrays the compiled step updates in place;
+        # the named attributes are views into them
+        self._state = np.zeros(_S_SIZE)
+        self._pos = self._state[_S_POS:_S_POS + 15].reshape(POSITION_ORDERS, 3)
+        self._yaw = self._state[_S_YAW:_S_YAW + 3]
+        self._delta = self._state[_S_DELTA:_S_DELTA + 4]
+        self._err_pos = self._state[_S_ERR_POS:_S_ERR_POS + 15].reshape(POSITION_ORDERS, 3)
+        self._err_yaw = self._state[_S_ERR_YAW:_S_ERR_YAW + 3]
+        self._pos[:] = np.array(initial.position, dtype=float).reshape(POSITION_ORDERS, 3)
+        self._yaw[:] = np.array(initial.yaw, dtype=float).reshape(YAW_ORDERS)
+        self._delta[:] = config.delta0
         # feed-forward low-pass: two first-order sections on [snap x, y, z, ψ̈]
-        top = np.concatenate((self._pos[-1], self._yaw[-1]))
-        self._lp1 = top.copy()
-        self._lp2 = top.copy()
-        self._own_rate: np.ndarray | None = None
-        self._last_top: dict[int, tuple[float, np.ndarray, np.ndarray | None]] = {}
+        self._state[_S_LP1:_S_LP1 + 3] = self._pos[-1]
+        self._state[_S_LP1 + 3] = self._yaw[-1]
+        self._state[_S_LP2:_S_LP2 + 4] = self._state[_S_LP1:_S_LP1 + 4]
+        self._params = np.zeros(_P_SIZE)
+        self._params[[_P_K1, _P_K2, _P_ALPHA, _P_BETA, _P_RHO, _P_NU, _P_LEAK, _P_DELTA0, _P_DELTA_MAX,
+                      _P_MAX_AGE, _P_IMPLICIT, _P_LIMIT]] = (
+            config.k1, config.k2, config.m / config.n, config.n / config.m, config.rho, config.nu,
+            config.leak_per_s, config.delta0, config.delta_max, config.max_sample_age_s,
+            1.0 if self._implicit else 0.0, config.rho * config.delta_max)
+        self._max_age = float(config.max_sample_age_s)
+        self._slot = {j: s for s, j in enumerate(self.weights)}
+        n = len(self._slot)
+        self._nbs = np.zeros((n, _N_SIZE))
+        self._nbs[:, _N_WEIGHT] = list(self.weights.values())
+        self._nb_time = np.zeros(n)
+        self._nb_pos = np.zeros((n, POSITION_ORDERS, 3))
+        self._nb_yaw = np.zeros((n, YAW_ORDERS))
+        self._order = np.zeros(n, dtype=np.int64)
+        self._gain_h = math.nan
+        self._gain = 0.0
+        self._ff: tuple[np.ndarray, np.ndarray] | None = None
         self.neighbours_used: int = 0
         """Neighbours that contributed to the last step."""
 
@@ -323,14 +535,19 @@ class LeaderObserver:
     @property
     def estimate(self) -> ReferenceSample:
         """The raw estimate x̂ of the leader reference at :attr:`time_s`."""
-        return ReferenceSample(self.time_s, self._pos.copy(), self._yaw.reshape(-1).copy())
+        return ReferenceSample(self.time_s, self._pos.copy(), self._yaw.copy())
 
     def feedforward(self) -> ReferenceSample:
         """What the follower's controller gets: the estimate with snap and ψ̈ low-passed."""
+        ff = self._ff
+        if ff is not None:
+            # the step computed it into arrays nobody else holds: hand them over once
+            self._ff = None
+            return ReferenceSample(self.time_s, ff[0], ff[1])
         p = self._pos.copy()
-        y = self._yaw.reshape(-1).copy()
-        p[-1] = self._lp2[:3]
-        y[-1] = self._lp2[3]
+        y = self._yaw.copy()
+        p[-1] = self._state[_S_LP2:_S_LP2 + 3]
+        y[-1] = self._state[_S_LP2 + 3]
         return ReferenceSample(self.time_s, p, y)
 
     @property
@@ -341,7 +558,7 @@ class LeaderObserver:
     @property
     def local_error(self) -> tuple[np.ndarray, np.ndarray]:
         """Local consensus errors e_k of the last step: position (5, 3) and yaw (3,)."""
-        return self._err_pos.copy(), self._err_yaw.reshape(-1).copy()
+        return self._err_pos.copy(), self._err_yaw.copy()
 
     # -- step --------------------------------------------------------------
     def step(self, time_s: float, neighbours: Mapping[int, ReferenceSample]) -> ReferenceSample:
@@ -362,75 +579,33 @@ class LeaderObserver:
         ReferenceSample
             The new raw estimate.
         """
-        h = float(time_s) - self.time_s
+        t = float(time_s)
+        h = t - self.time_s
         if not h > 0.0:
             return self.estimate
-        cfg = self.config
-        target_p = np.zeros((POSITION_ORDERS, 3))
-        target_y = np.zeros((YAW_ORDERS, 1))
-        d = 0.0
+        slots = self._slot
+        max_age = self._max_age
+        nb_time, nb_pos, nb_yaw, order = self._nb_time, self._nb_pos, self._nb_yaw, self._order
         used = 0
         for j, sample in neighbours.items():
-            w = self.weights.get(j)
-            if w is None or abs(time_s - sample.time_s) > cfg.max_sample_age_s:
+            s = slots.get(j)
+            if s is None or abs(time_s - sample.time_s) > max_age:
                 continue
-            s = extrapolate(sample, time_s, self._top_rate(j, sample))
-            target_p += w * np.asarray(s.position, dtype=float)
-            target_y[:, 0] += w * np.asarray(s.yaw, dtype=float)
-            d += w
+            nb_time[s] = sample.time_s
+            nb_pos[s] = sample.position
+            nb_yaw[s] = sample.yaw
+            order[used] = s
             used += 1
         self.neighbours_used = used
-        top_before = np.concatenate((self._pos[-1], self._yaw[-1]))
-        # the linear (nilpotent) chain x̂̇_k = x̂_{k+1} integrated exactly, with the same
-        # Taylor rule the neighbours' samples are extrapolated with
-        own_rate = self._own_rate if h <= cfg.max_sample_age_s else None
-        pred = extrapolate(self.estimate, time_s, own_rate)
-        pred_p = np.array(pred.position)
-        pred_y = np.array(pred.yaw).reshape(YAW_ORDERS, 1)
-        if used == 0:
-            # no information: dead-reckon along the estimated chain, adaptation frozen
-            self._pos = pred_p
-            self._yaw = pred_y
-            self._err_pos[:] = 0.0
-            self._err_yaw[:] = 0.0
-        else:
-            rho_delta = cfg.rho * self._delta
-            _chain_step(self._pos, pred_p, target_p, d, h, cfg.k1, cfg.k2, self._alpha, self._beta,
-                        np.ascontiguousarray(rho_delta[:3]), self._implicit, self._err_pos)
-            _chain_step(self._yaw, pred_y, target_y, d, h, cfg.k1, cfg.k2, self._alpha, self._beta,
-                        np.ascontiguousarray(rho_delta[3:]), self._implicit, self._err_yaw)
-            self._adapt(h, np.concatenate((self._err_pos[-1], self._err_yaw[-1])))
-        limit = cfg.rho * cfg.delta_max
-        top_after = np.concatenate((self._pos[-1], self._yaw[-1]))
-        fresh = used and h <= cfg.max_sample_age_s
-        self._own_rate = np.clip((top_after - top_before) / h, -limit, limit) if fresh else None
-        self.time_s = float(time_s)
-        self._filter(h)
-        return self.estimate
-
-    def _top_rate(self, j: int, sample: ReferenceSample) -> np.ndarray | None:
-        """Rate of neighbour j's highest orders, by differencing its last two samples."""
-        top = np.concatenate((np.asarray(sample.position, dtype=float)[-1], np.asarray(sample.yaw, dtype=float)[-1:]))
-        last = self._last_top.get(j)
-        if last is None or sample.time_s < last[0]:
-            self._last_top[j] = (sample.time_s, top, None)
-            return None
-        if sample.time_s == last[0]:
-            return last[2]
-        dt = sample.time_s - last[0]
-        rate = None
-        if dt <= self.config.max_sample_age_s:
-            limit = self.config.rho * self.config.delta_max
-            rate = np.clip((top - last[1]) / dt, -limit, limit)
-        self._last_top[j] = (sample.time_s, top, rate)
-        return rate
-
-    def _adapt(self, h: float, e_top: np.ndarray) -> None:
-        cfg = self.config
-        _adapt_gains(self._delta, e_top, h, cfg.rho, cfg.nu, cfg.leak_per_s, cfg.delta0, cfg.delta_max)
-
-    def _filter(self, h: float) -> None:
-        top = np.concatenate((self._pos[-1], self._yaw[-1]))
-        g = 1.0 - math.exp(-h * 2.0 * math.pi * self.config.feedforward_cutoff_hz)
-        self._lp1 += g * (top - self._lp1)
-        self._lp2 += g * (self._lp1 - self._lp2)
+        if h != self._gain_h:
+            self._gain_h = h
+            self._gain = 1.0 - math.exp(-h * 2.0 * math.pi * self.config.feedforward_cutoff_hz)
+        out_p = np.empty((POSITION_ORDERS, 3))
+        out_y = np.empty(YAW_ORDERS)
+        ff_p = np.empty((POSITION_ORDERS, 3))
+        ff_y = np.empty(YAW_ORDERS)
+        _observer_step(t, h, self._gain, used, order, nb_time, nb_pos, nb_yaw, self._nbs, self._state,
+                       self._params, out_p, out_y, ff_p, ff_y)
+        self.time_s = t
+        self._ff = (ff_p, ff_y)
+        return ReferenceSample(t, out_p, out_y)
