@@ -173,6 +173,26 @@ def _extrapolate_into(pos: np.ndarray, yaw: np.ndarray, top: np.ndarray, has_top
 
 
 @njit(cache=True)
+def _position_offset_into(own: np.ndarray, pos: np.ndarray, tau: float,
+                          out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``own[0] − extrapolate(sample, t + τ).position[0]`` (no top rate) into ``out`` (3,).
+
+    ``own`` and ``pos`` are position chains (orders, 3); the same Horner recurrence as
+    :func:`_extrapolate_into`, so the numbers are identical to extrapolating the whole sample. The
+    health check calls this per live neighbour and per control period.
+    """
+    n_p = pos.shape[0]
+    for a in range(3):
+        if tau == 0.0:
+            acc = pos[0, a]
+        else:
+            acc = 0.0
+            for j in range(n_p - 1, -1, -1):
+                acc = pos[j, a] + acc * tau / (j + 1)
+        out[a] = own[0, a] - acc
+
+
+@njit(cache=True)
 def _taylor(chain: np.ndarray, tau: float) -> np.ndarray:  # pragma: no cover - compiled
     """Order k of the result is Σ_{j ≥ k} chain_j τ^{j−k}/(j−k)! (Horner), chain (orders, axes)."""
     n, m = chain.shape
@@ -267,46 +287,66 @@ def _adapt_gains(delta: np.ndarray, e_top: np.ndarray, h: float, rho: float, nu:
         delta[c] = min(max(new, delta0), delta_max)
 
 
-# Layout of the observer's state vector (one array, so the compiled step takes few arguments).
-_S_POS = 0
+# Layout of the observer's workspace vector: its state, the parameters and the scratch of the compiled
+# step, in one array so that the step takes few arguments and allocates nothing.
+_W_POS = 0
 """x̂ position orders 0..4 × [x, y, z], row-major (15)."""
-_S_YAW = 15
+_W_YAW = 15
 """ψ̂ orders 0..2 (3)."""
-_S_DELTA = 18
+_W_DELTA = 18
 """Δ̂ per channel [x, y, z, ψ] (4)."""
-_S_ERR_POS = 22
+_W_ERR_POS = 22
 """Local errors of the last step, position (15)."""
-_S_ERR_YAW = 37
+_W_ERR_YAW = 37
 """Local errors of the last step, yaw (3)."""
-_S_LP1 = 40
+_W_LP1 = 40
 """First low-pass section on [snap x, y, z, ψ̈] (4)."""
-_S_LP2 = 44
+_W_LP2 = 44
 """Second low-pass section (4)."""
-_S_OWN_RATE = 48
+_W_OWN_RATE = 48
 """Rate of our own highest orders from the last step (4)."""
-_S_HAS_OWN_RATE = 52
-"""1.0 when the own rate is valid (the original ``None`` otherwise)."""
-_S_SIZE = 53
+_W_HAS_OWN_RATE = 52
+"""1.0 when the own rate is valid (``None`` in the numpy formulation otherwise)."""
+_W_PARAMS = 53
+"""Parameters, in the order of :data:`_PARAMS` (12)."""
+_PARAMS = ("k1", "k2", "alpha", "beta", "rho", "nu", "leak", "delta0", "delta_max", "max_age", "implicit",
+           "limit")
+_W_TARGET = 65
+"""Scratch: c = Σ_j a_ij x^j(t+h), position (15) then yaw (3)."""
+_W_EXT = 83
+"""Scratch: one neighbour's sample extrapolated, position (15) then yaw (3)."""
+_W_PRED = 101
+"""Scratch: the drift-only prediction of our state, position (15) then yaw (3)."""
+_W_TOP = 119
+"""Scratch: highest orders (4)."""
+_W_TOP_BEFORE = 123
+"""Scratch: our highest orders before the step (4)."""
+_W_SIGN_GAIN = 127
+"""Scratch: ρ Δ̂ (4)."""
+_W_SIZE = 131
 
-# Columns of the per-neighbour bookkeeping (one row per neighbour in ``weights``).
-_N_HAS_LAST = 0
+# Columns of the per-neighbour table (one row per neighbour in ``weights``).
+_N_ORDER = 0
+"""Row i: the row of the i-th neighbour used this step (the caller's order)."""
+_N_TIME = 1
+"""Time of this step's sample (s)."""
+_N_POS = 2
+"""This step's sample, position orders × axes (15)."""
+_N_YAW = 17
+"""This step's sample, yaw (3)."""
+_N_HAS_LAST = 20
 """1.0 once a sample of this neighbour was seen."""
-_N_LAST_TIME = 1
+_N_LAST_TIME = 21
 """Time of the last sample seen (s)."""
-_N_HAS_RATE = 2
+_N_HAS_RATE = 22
 """1.0 when the rate below is valid."""
-_N_LAST_TOP = 3
+_N_LAST_TOP = 23
 """Highest orders [snap x, y, z, ψ̈] of the last sample (4)."""
-_N_RATE = 7
+_N_RATE = 27
 """Their rate by differencing (4)."""
-_N_WEIGHT = 11
+_N_WEIGHT = 31
 """a_ij."""
-_N_SIZE = 12
-
-# Entries of the parameter vector of the compiled step.
-_P_K1, _P_K2, _P_ALPHA, _P_BETA, _P_RHO, _P_NU, _P_LEAK, _P_DELTA0, _P_DELTA_MAX, _P_MAX_AGE, _P_IMPLICIT, \
-    _P_LIMIT = range(12)
-_P_SIZE = 12
+_N_SIZE = 32
 
 
 @njit(cache=True)
@@ -322,126 +362,111 @@ def _clip(x: float, lo: float, hi: float) -> float:  # pragma: no cover - compil
 
 
 @njit(cache=True)
-def _observer_step(time_s: float, h: float, g: float, n_used: int, order: np.ndarray, nb_time: np.ndarray,
-                   nb_pos: np.ndarray, nb_yaw: np.ndarray, nbs: np.ndarray, state: np.ndarray,
-                   params: np.ndarray, out_pos: np.ndarray, out_yaw: np.ndarray, ff_pos: np.ndarray,
+def _observer_step(time_s: float, h: float, g: float, n_used: int, nb: np.ndarray, ws: np.ndarray,
+                   out_pos: np.ndarray, out_yaw: np.ndarray, ff_pos: np.ndarray,
                    ff_yaw: np.ndarray) -> None:  # pragma: no cover - compiled
-    """One :meth:`LeaderObserver.step` (h > 0) on the state vector, in place.
+    """One :meth:`LeaderObserver.step` (h > 0) on the workspace ``ws``, in place.
 
-    The neighbours used are the rows ``order[:n_used]`` of ``nb_time`` (s), ``nb_pos`` (·, 5, 3) and
-    ``nb_yaw`` (·, 3), in the caller's order; ``nbs`` holds their rate bookkeeping and weights. The
-    arithmetic is that of the per-neighbour numpy formulation, operation by operation in the same order,
-    so the results are bit-identical to it. The new estimate is written to ``out_pos``/``out_yaw``, the
-    feed-forward (snap and ψ̈ low-passed) to ``ff_pos``/``ff_yaw``.
+    The neighbours used are the rows ``nb[:n_used, _N_ORDER]`` of the per-neighbour table ``nb``, in
+    the caller's order. The arithmetic is that of the per-neighbour numpy formulation, operation by
+    operation in the same order, so the results are bit-identical to it. The new estimate is written
+    to ``out_pos``/``out_yaw``, the feed-forward (snap and ψ̈ low-passed) to ``ff_pos``/``ff_yaw``.
     """
-    k1 = params[_P_K1]
-    k2 = params[_P_K2]
-    alpha = params[_P_ALPHA]
-    beta = params[_P_BETA]
-    rho = params[_P_RHO]
-    max_age = params[_P_MAX_AGE]
-    limit = params[_P_LIMIT]
-    implicit = params[_P_IMPLICIT] != 0.0
-    pos = state[_S_POS:_S_POS + 15].reshape((POSITION_ORDERS, 3))
-    yaw = state[_S_YAW:_S_YAW + 3]
-    delta = state[_S_DELTA:_S_DELTA + 4]
-    err_pos = state[_S_ERR_POS:_S_ERR_POS + 15].reshape((POSITION_ORDERS, 3))
-    err_yaw = state[_S_ERR_YAW:_S_ERR_YAW + 3].reshape((YAW_ORDERS, 1))
-    lp1 = state[_S_LP1:_S_LP1 + 4]
-    lp2 = state[_S_LP2:_S_LP2 + 4]
-    own_rate = state[_S_OWN_RATE:_S_OWN_RATE + 4]
-    target_p = np.zeros((POSITION_ORDERS, 3))
-    target_y = np.zeros((YAW_ORDERS, 1))
-    ext_p = np.empty((POSITION_ORDERS, 3))
-    ext_y = np.empty(YAW_ORDERS)
-    no_top = np.zeros(4)
-    top = np.empty(4)
+    params = ws[_W_PARAMS:_W_PARAMS + 12]
+    k1, k2, alpha, beta, rho = params[0], params[1], params[2], params[3], params[4]
+    max_age = params[9]
+    implicit = params[10] != 0.0
+    limit = params[11]
+    pos = ws[_W_POS:_W_POS + 15].reshape((POSITION_ORDERS, 3))
+    yaw = ws[_W_YAW:_W_YAW + 3]
+    delta = ws[_W_DELTA:_W_DELTA + 4]
+    err_pos = ws[_W_ERR_POS:_W_ERR_POS + 15].reshape((POSITION_ORDERS, 3))
+    err_yaw = ws[_W_ERR_YAW:_W_ERR_YAW + 3].reshape((YAW_ORDERS, 1))
+    lp1 = ws[_W_LP1:_W_LP1 + 4]
+    lp2 = ws[_W_LP2:_W_LP2 + 4]
+    own_rate = ws[_W_OWN_RATE:_W_OWN_RATE + 4]
+    target_p = ws[_W_TARGET:_W_TARGET + 15].reshape((POSITION_ORDERS, 3))
+    target_y = ws[_W_TARGET + 15:_W_TARGET + 18].reshape((YAW_ORDERS, 1))
+    ext_p = ws[_W_EXT:_W_EXT + 15].reshape((POSITION_ORDERS, 3))
+    ext_y = ws[_W_EXT + 15:_W_EXT + 18]
+    pred_p = ws[_W_PRED:_W_PRED + 15].reshape((POSITION_ORDERS, 3))
+    pred_y = ws[_W_PRED + 15:_W_PRED + 18]
+    top = ws[_W_TOP:_W_TOP + 4]
+    top_before = ws[_W_TOP_BEFORE:_W_TOP_BEFORE + 4]
+    sign_gain = ws[_W_SIGN_GAIN:_W_SIGN_GAIN + 4]
+    target_p[:, :] = 0.0
+    target_y[:, :] = 0.0
     d = 0.0
     for i in range(n_used):
-        s = order[i]
-        t_s = nb_time[s]
-        p = nb_pos[s]
-        y = nb_yaw[s]
-        book = nbs[s]
+        row = nb[int(nb[i, _N_ORDER])]
+        t_s = row[_N_TIME]
+        p = row[_N_POS:_N_POS + 15].reshape((POSITION_ORDERS, 3))
+        y = row[_N_YAW:_N_YAW + 3]
         for a in range(3):
             top[a] = p[POSITION_ORDERS - 1, a]
         top[3] = y[YAW_ORDERS - 1]
         # rate of the neighbour's highest orders by differencing its last two samples
         has_rate = False
-        if book[_N_HAS_LAST] == 0.0 or t_s < book[_N_LAST_TIME]:
-            book[_N_HAS_LAST] = 1.0
-            book[_N_LAST_TIME] = t_s
-            book[_N_HAS_RATE] = 0.0
-            for c in range(4):
-                book[_N_LAST_TOP + c] = top[c]
-        elif t_s == book[_N_LAST_TIME]:
-            has_rate = book[_N_HAS_RATE] != 0.0
+        if row[_N_HAS_LAST] == 0.0 or t_s < row[_N_LAST_TIME]:
+            row[_N_HAS_LAST] = 1.0
+            row[_N_LAST_TIME] = t_s
+            row[_N_HAS_RATE] = 0.0
+            row[_N_LAST_TOP:_N_LAST_TOP + 4] = top
+        elif t_s == row[_N_LAST_TIME]:
+            has_rate = row[_N_HAS_RATE] != 0.0
         else:
-            dt = t_s - book[_N_LAST_TIME]
+            dt = t_s - row[_N_LAST_TIME]
             if dt <= max_age:
                 has_rate = True
                 for c in range(4):
-                    book[_N_RATE + c] = _clip((top[c] - book[_N_LAST_TOP + c]) / dt, -limit, limit)
-            book[_N_LAST_TIME] = t_s
-            book[_N_HAS_RATE] = 1.0 if has_rate else 0.0
-            for c in range(4):
-                book[_N_LAST_TOP + c] = top[c]
-        w = book[_N_WEIGHT]
+                    row[_N_RATE + c] = _clip((top[c] - row[_N_LAST_TOP + c]) / dt, -limit, limit)
+            row[_N_LAST_TIME] = t_s
+            row[_N_HAS_RATE] = 1.0 if has_rate else 0.0
+            row[_N_LAST_TOP:_N_LAST_TOP + 4] = top
+        w = row[_N_WEIGHT]
         tau = time_s - t_s
         if tau == 0.0:
-            for k in range(POSITION_ORDERS):
-                for a in range(3):
-                    target_p[k, a] += w * p[k, a]
-            for k in range(YAW_ORDERS):
-                target_y[k, 0] += w * y[k]
+            src_p, src_y = p, y
         else:
-            rate = book[_N_RATE:_N_RATE + 4] if has_rate else no_top
-            _extrapolate_into(p, y, rate, has_rate, tau, ext_p, ext_y)
-            for k in range(POSITION_ORDERS):
-                for a in range(3):
-                    target_p[k, a] += w * ext_p[k, a]
-            for k in range(YAW_ORDERS):
-                target_y[k, 0] += w * ext_y[k]
+            _extrapolate_into(p, y, row[_N_RATE:_N_RATE + 4], has_rate, tau, ext_p, ext_y)
+            src_p, src_y = ext_p, ext_y
+        for k in range(POSITION_ORDERS):
+            for a in range(3):
+                target_p[k, a] += w * src_p[k, a]
+        for k in range(YAW_ORDERS):
+            target_y[k, 0] += w * src_y[k]
         d += w
-    top_before = np.empty(4)
     for a in range(3):
         top_before[a] = pos[POSITION_ORDERS - 1, a]
     top_before[3] = yaw[YAW_ORDERS - 1]
     # the linear (nilpotent) chain integrated exactly, with the neighbours' Taylor rule
-    has_own = state[_S_HAS_OWN_RATE] != 0.0 and h <= max_age
-    pred_p = np.empty((POSITION_ORDERS, 3))
-    pred_y = np.empty((YAW_ORDERS, 1))
-    _extrapolate_into(pos, yaw, own_rate if has_own else no_top, has_own, h, pred_p, pred_y[:, 0])
+    has_own = ws[_W_HAS_OWN_RATE] != 0.0 and h <= max_age
+    _extrapolate_into(pos, yaw, own_rate, has_own, h, pred_p, pred_y)
     if n_used == 0:
         # no information: dead-reckon along the estimated chain, adaptation frozen
         pos[:, :] = pred_p
-        yaw[:] = pred_y[:, 0]
+        yaw[:] = pred_y
         err_pos[:, :] = 0.0
         err_yaw[:, :] = 0.0
     else:
-        sg_p = np.empty(3)
+        for c in range(4):
+            sign_gain[c] = rho * delta[c]
+        _chain_step(pos, pred_p, target_p, d, h, k1, k2, alpha, beta, sign_gain[0:3], implicit, err_pos)
+        _chain_step(yaw.reshape((YAW_ORDERS, 1)), pred_y.reshape((YAW_ORDERS, 1)), target_y, d, h, k1, k2,
+                    alpha, beta, sign_gain[3:4], implicit, err_yaw)
         for a in range(3):
-            sg_p[a] = rho * delta[a]
-        sg_y = np.empty(1)
-        sg_y[0] = rho * delta[3]
-        _chain_step(pos, pred_p, target_p, d, h, k1, k2, alpha, beta, sg_p, implicit, err_pos)
-        _chain_step(yaw.reshape((YAW_ORDERS, 1)), pred_y, target_y, d, h, k1, k2, alpha, beta, sg_y, implicit,
-                    err_yaw)
-        e_top = np.empty(4)
-        for a in range(3):
-            e_top[a] = err_pos[POSITION_ORDERS - 1, a]
-        e_top[3] = err_yaw[YAW_ORDERS - 1, 0]
-        _adapt_gains(delta, e_top, h, rho, params[_P_NU], params[_P_LEAK], params[_P_DELTA0],
-                     params[_P_DELTA_MAX])
+            top[a] = err_pos[POSITION_ORDERS - 1, a]
+        top[3] = err_yaw[YAW_ORDERS - 1, 0]
+        _adapt_gains(delta, top, h, rho, params[5], params[6], params[7], params[8])
     for a in range(3):
         top[a] = pos[POSITION_ORDERS - 1, a]
     top[3] = yaw[YAW_ORDERS - 1]
     if n_used > 0 and h <= max_age:
         for c in range(4):
             own_rate[c] = _clip((top[c] - top_before[c]) / h, -limit, limit)
-        state[_S_HAS_OWN_RATE] = 1.0
+        ws[_W_HAS_OWN_RATE] = 1.0
     else:
-        state[_S_HAS_OWN_RATE] = 0.0
+        ws[_W_HAS_OWN_RATE] = 0.0
     for c in range(4):
         lp1[c] += g * (top[c] - lp1[c])
     for c in range(4):
@@ -465,9 +490,10 @@ def warm_up() -> None:
     p, y = np.zeros((5, 3)), np.zeros(3)
     _extrapolate_into(p, y, _NO_TOP, False, 0.004, p.copy(), y.copy())
     _extrapolate_into(p, y, np.zeros(4), True, 0.004, p.copy(), y.copy())
-    _observer_step(0.004, 0.004, 0.1, 1, np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros((1, 5, 3)),
-                   np.zeros((1, 3)), np.ones((1, _N_SIZE)), np.zeros(_S_SIZE), np.ones(_P_SIZE),
-                   p.copy(), y.copy(), p.copy(), y.copy())
+    _position_offset_into(p, p, 0.004, y.copy())
+    nb = np.zeros((1, _N_SIZE))
+    nb[:, _N_WEIGHT] = 1.0
+    _observer_step(0.004, 0.004, 0.1, 1, nb, np.zeros(_W_SIZE), p.copy(), y.copy(), p.copy(), y.copy())
 
 
 class LeaderObserver:
@@ -493,38 +519,38 @@ class LeaderObserver:
                 raise ValueError(f"weight a_ij of neighbour {j} must be finite and > 0, got {w}")
         self.config = config
         self.weights = dict(weights)
-        self._implicit = config.scheme == "implicit"
         self.time_s = float(initial.time_s)
-        # all per-period state lives in a few preallocated arrays the compiled step updates in place;
+        # the per-period state lives in two preallocated arrays the compiled step updates in place;
         # the named attributes are views into them
-        self._state = np.zeros(_S_SIZE)
-        self._pos = self._state[_S_POS:_S_POS + 15].reshape(POSITION_ORDERS, 3)
-        self._yaw = self._state[_S_YAW:_S_YAW + 3]
-        self._delta = self._state[_S_DELTA:_S_DELTA + 4]
-        self._err_pos = self._state[_S_ERR_POS:_S_ERR_POS + 15].reshape(POSITION_ORDERS, 3)
-        self._err_yaw = self._state[_S_ERR_YAW:_S_ERR_YAW + 3]
+        ws = np.zeros(_W_SIZE)
+        self._ws = ws
+        self._pos = ws[_W_POS:_W_POS + 15].reshape(POSITION_ORDERS, 3)
+        self._yaw = ws[_W_YAW:_W_YAW + 3]
+        self._delta = ws[_W_DELTA:_W_DELTA + 4]
+        self._err_pos = ws[_W_ERR_POS:_W_ERR_POS + 15].reshape(POSITION_ORDERS, 3)
+        self._err_yaw = ws[_W_ERR_YAW:_W_ERR_YAW + 3]
+        self._lp2 = ws[_W_LP2:_W_LP2 + 4]
         self._pos[:] = np.array(initial.position, dtype=float).reshape(POSITION_ORDERS, 3)
         self._yaw[:] = np.array(initial.yaw, dtype=float).reshape(YAW_ORDERS)
         self._delta[:] = config.delta0
         # feed-forward low-pass: two first-order sections on [snap x, y, z, ψ̈]
-        self._state[_S_LP1:_S_LP1 + 3] = self._pos[-1]
-        self._state[_S_LP1 + 3] = self._yaw[-1]
-        self._state[_S_LP2:_S_LP2 + 4] = self._state[_S_LP1:_S_LP1 + 4]
-        self._params = np.zeros(_P_SIZE)
-        self._params[[_P_K1, _P_K2, _P_ALPHA, _P_BETA, _P_RHO, _P_NU, _P_LEAK, _P_DELTA0, _P_DELTA_MAX,
-                      _P_MAX_AGE, _P_IMPLICIT, _P_LIMIT]] = (
-            config.k1, config.k2, config.m / config.n, config.n / config.m, config.rho, config.nu,
-            config.leak_per_s, config.delta0, config.delta_max, config.max_sample_age_s,
-            1.0 if self._implicit else 0.0, config.rho * config.delta_max)
+        ws[_W_LP1:_W_LP1 + 3] = self._pos[-1]
+        ws[_W_LP1 + 3] = self._yaw[-1]
+        self._lp2[:] = ws[_W_LP1:_W_LP1 + 4]
+        params = {"k1": config.k1, "k2": config.k2, "alpha": config.m / config.n, "beta": config.n / config.m,
+                  "rho": config.rho, "nu": config.nu, "leak": config.leak_per_s, "delta0": config.delta0,
+                  "delta_max": config.delta_max, "max_age": config.max_sample_age_s,
+                  "implicit": 1.0 if config.scheme == "implicit" else 0.0, "limit": config.rho * config.delta_max}
+        ws[_W_PARAMS:_W_PARAMS + len(_PARAMS)] = [params[name] for name in _PARAMS]
         self._max_age = float(config.max_sample_age_s)
-        self._slot = {j: s for s, j in enumerate(self.weights)}
-        n = len(self._slot)
-        self._nbs = np.zeros((n, _N_SIZE))
-        self._nbs[:, _N_WEIGHT] = list(self.weights.values())
-        self._nb_time = np.zeros(n)
-        self._nb_pos = np.zeros((n, POSITION_ORDERS, 3))
-        self._nb_yaw = np.zeros((n, YAW_ORDERS))
-        self._order = np.zeros(n, dtype=np.int64)
+        self._row = {j: s for s, j in enumerate(self.weights)}
+        nb = np.zeros((len(self._row), _N_SIZE))
+        nb[:, _N_WEIGHT] = list(self.weights.values())
+        self._nb = nb
+        self._nb_order = nb[:, _N_ORDER]
+        self._nb_time = nb[:, _N_TIME]
+        self._nb_pos = nb[:, _N_POS:_N_POS + 15].reshape(-1, POSITION_ORDERS, 3)
+        self._nb_yaw = nb[:, _N_YAW:_N_YAW + 3]
         self._gain_h = math.nan
         self._gain = 0.0
         self._ff: tuple[np.ndarray, np.ndarray] | None = None
@@ -546,8 +572,8 @@ class LeaderObserver:
             return ReferenceSample(self.time_s, ff[0], ff[1])
         p = self._pos.copy()
         y = self._yaw.copy()
-        p[-1] = self._state[_S_LP2:_S_LP2 + 3]
-        y[-1] = self._state[_S_LP2 + 3]
+        p[-1] = self._lp2[:3]
+        y[-1] = self._lp2[3]
         return ReferenceSample(self.time_s, p, y)
 
     @property
@@ -583,18 +609,18 @@ class LeaderObserver:
         h = t - self.time_s
         if not h > 0.0:
             return self.estimate
-        slots = self._slot
+        rows = self._row
         max_age = self._max_age
-        nb_time, nb_pos, nb_yaw, order = self._nb_time, self._nb_pos, self._nb_yaw, self._order
+        nb_order, nb_time, nb_pos, nb_yaw = self._nb_order, self._nb_time, self._nb_pos, self._nb_yaw
         used = 0
         for j, sample in neighbours.items():
-            s = slots.get(j)
+            s = rows.get(j)
             if s is None or abs(time_s - sample.time_s) > max_age:
                 continue
             nb_time[s] = sample.time_s
             nb_pos[s] = sample.position
             nb_yaw[s] = sample.yaw
-            order[used] = s
+            nb_order[used] = s
             used += 1
         self.neighbours_used = used
         if h != self._gain_h:
@@ -604,8 +630,7 @@ class LeaderObserver:
         out_y = np.empty(YAW_ORDERS)
         ff_p = np.empty((POSITION_ORDERS, 3))
         ff_y = np.empty(YAW_ORDERS)
-        _observer_step(t, h, self._gain, used, order, nb_time, nb_pos, nb_yaw, self._nbs, self._state,
-                       self._params, out_p, out_y, ff_p, ff_y)
+        _observer_step(t, h, self._gain, used, self._nb, self._ws, out_p, out_y, ff_p, ff_y)
         self.time_s = t
         self._ff = (ff_p, ff_y)
         return ReferenceSample(t, out_p, out_y)
