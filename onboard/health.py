@@ -13,6 +13,7 @@ leader is always converged: it publishes its own reference.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from ffcommon.observer_config import ObserverConfig
 from ffcommon.reference import ReferenceSample
-from onboard.observer import extrapolate
+from onboard.observer import _position_offset_into
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,7 @@ class HealthMonitor:
         self.is_leader = is_leader
         self._start = float(start_time_s)
         self._heard: dict[int, float] = {}
+        self._offset = np.empty(3)  # scratch of assess
 
     def heard(self, vehicle_id: int, time_s: float) -> None:
         """Record a valid sample of ``vehicle_id`` received at receiver time ``time_s``."""
@@ -73,26 +75,36 @@ class HealthMonitor:
     def live(self, time_s: float) -> tuple[int, ...]:
         """Neighbours heard within ``neighbour_timeout_s`` before ``time_s``."""
         limit = self.config.neighbour_timeout_s
-        return tuple(j for j in self.neighbours if j in self._heard and time_s - self._heard[j] <= limit)
+        heard = self._heard
+        for j in self.neighbours:
+            t = heard.get(j)
+            if t is None or not time_s - t <= limit:
+                break
+        else:
+            return self.neighbours  # the usual case: everyone is live
+        return tuple(j for j in self.neighbours if j in heard and time_s - heard[j] <= limit)
 
     def assess(self, time_s: float, estimate: ReferenceSample,
                neighbour_samples: Mapping[int, ReferenceSample]) -> HealthStatus:
         """The verdict at ``time_s`` for ``estimate`` given the neighbours' latest samples."""
-        newest = max(self._heard.values()) if self._heard else None
-        age = float(time_s - newest) if newest is not None else float("inf")
+        heard = self._heard
+        age = float(time_s - max(heard.values())) if heard else float("inf")
         if self.is_leader:
             return HealthStatus(time_s, True, "leader", (), 0.0, 0.0)
         live = self.live(time_s)
         if not live:
             return HealthStatus(time_s, False, "isolated", (), 0.0, age)
-        own = np.asarray(estimate.position[0], dtype=float)
+        own = np.asarray(estimate.position, dtype=float)
+        offset = self._offset
         worst = 0.0
+        max_age = self.config.max_sample_age_s
         for j in live:
             s = neighbour_samples.get(j)
-            if s is None or time_s - s.time_s > self.config.max_sample_age_s:
+            if s is None or time_s - s.time_s > max_age:
                 continue  # what the observer does not use is not held against it
-            other = np.asarray(extrapolate(s, time_s).position[0], dtype=float)
-            worst = max(worst, float(np.linalg.norm(own - other)))
+            _position_offset_into(own, np.asarray(s.position, dtype=float), float(time_s) - s.time_s, offset)
+            # sqrt(x·x) is what np.linalg.norm computes for a vector (the same dot product, so the same bits)
+            worst = max(worst, math.sqrt(offset.dot(offset)))
         if worst > self.config.disagreement_bound_m:
             return HealthStatus(time_s, False, "disagreement", live, worst, age)
         return HealthStatus(time_s, True, "ok", live, worst, age)
