@@ -11,6 +11,7 @@ import pytest
 from ffcommon.mission import load_mission
 from ffcommon.reference import ReferenceSample
 from onboard.health import HealthMonitor
+from onboard.observer import extrapolate
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -63,3 +64,18 @@ def test_leader_is_always_converged(config):
     h = HealthMonitor(config, (), True, 0.0)
     s = h.assess(100.0, _at(100.0, 0.0), {})
     assert s.converged and s.reason == "leader"
+
+
+def test_disagreement_is_the_norm_of_the_extrapolated_offset(config):
+    """The reported disagreement is exactly ‖x̂_0 − extrapolate(sample).x_0‖ as numpy computes it."""
+    rng = np.random.default_rng(3)
+    h = HealthMonitor(config, (3, 4), False, 0.0)
+    for k in range(200):
+        t = 1.0 + 0.004 * k
+        own = ReferenceSample(t, rng.normal(size=(5, 3)) * 10.0 ** rng.uniform(-6, 1), rng.normal(size=3))
+        samples = {j: ReferenceSample(t - rng.choice([0.0, 0.004, 0.05]), rng.normal(size=(5, 3)), rng.normal(size=3))
+                   for j in (3, 4)}
+        for j, s in samples.items():
+            h.heard(j, s.time_s)
+        expected = max(float(np.linalg.norm(own.position[0] - extrapolate(s, t).position[0])) for s in samples.values())
+        assert h.assess(t, own, samples).disagreement_m == expected

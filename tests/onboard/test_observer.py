@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ from benchmarks.consensus_sim import cold_start, convergence_time, line_graph, s
 from benchmarks.standin_reference import standin_plan, standin_source
 from ffcommon.mission import CommunicationGraph, load_mission
 from ffcommon.reference import ReferenceSample
-from onboard.observer import LeaderObserver, _implicit_error, extrapolate, sig
+from onboard.observer import LeaderObserver, _adapt_gains, _chain_step, _implicit_error, extrapolate, sig
 
 ROOT = Path(__file__).resolve().parents[2]
 DT = 0.004
@@ -202,3 +203,103 @@ def test_free_running_agents_on_a_busy_host(mission):
     assert err[t > 2.0].max() < 1e-3
     t, err = simulate_asynchronous(mission.graph, mission.observer, src, 12.0, 0.3, 2, cold_start())
     assert np.all(np.isfinite(err)) and err[t > 6.0].max() < 1.0
+
+
+class _NumpyObserver:
+    """The per-neighbour numpy formulation the compiled step replaced, kept as the reference it must
+    reproduce bit for bit (same operations in the same order)."""
+
+    def __init__(self, config, initial, weights):
+        self.cfg, self.weights, self.time_s = config, dict(weights), float(initial.time_s)
+        self.pos = np.array(initial.position, dtype=float).reshape(5, 3)
+        self.yaw = np.array(initial.yaw, dtype=float).reshape(3, 1)
+        self.delta = np.full(4, config.delta0)
+        self.err_pos, self.err_yaw = np.zeros((5, 3)), np.zeros((3, 1))
+        top = np.concatenate((self.pos[-1], self.yaw[-1]))
+        self.lp1, self.lp2 = top.copy(), top.copy()
+        self.own_rate, self.last_top = None, {}
+
+    def _top_rate(self, j, sample):
+        top = np.concatenate((sample.position[-1], sample.yaw[-1:]))
+        last = self.last_top.get(j)
+        if last is None or sample.time_s < last[0]:
+            self.last_top[j] = (sample.time_s, top, None)
+            return None
+        if sample.time_s == last[0]:
+            return last[2]
+        dt = sample.time_s - last[0]
+        limit = self.cfg.rho * self.cfg.delta_max
+        rate = np.clip((top - last[1]) / dt, -limit, limit) if dt <= self.cfg.max_sample_age_s else None
+        self.last_top[j] = (sample.time_s, top, rate)
+        return rate
+
+    def step(self, t, neighbours):
+        cfg = self.cfg
+        h = t - self.time_s
+        target_p, target_y, d, used = np.zeros((5, 3)), np.zeros((3, 1)), 0.0, 0
+        for j, sample in neighbours.items():
+            w = self.weights.get(j)
+            if w is None or abs(t - sample.time_s) > cfg.max_sample_age_s:
+                continue
+            s = extrapolate(sample, t, self._top_rate(j, sample))
+            target_p += w * s.position
+            target_y[:, 0] += w * s.yaw
+            d += w
+            used += 1
+        top_before = np.concatenate((self.pos[-1], self.yaw[-1]))
+        own = self.own_rate if h <= cfg.max_sample_age_s else None
+        pred = extrapolate(ReferenceSample(self.time_s, self.pos.copy(), self.yaw.reshape(-1).copy()), t, own)
+        pred_p, pred_y = np.array(pred.position), np.array(pred.yaw).reshape(3, 1)
+        alpha, beta, implicit = cfg.m / cfg.n, cfg.n / cfg.m, cfg.scheme == "implicit"
+        if used == 0:
+            self.pos, self.yaw = pred_p, pred_y
+            self.err_pos[:], self.err_yaw[:] = 0.0, 0.0
+        else:
+            rd = cfg.rho * self.delta
+            _chain_step(self.pos, pred_p, target_p, d, h, cfg.k1, cfg.k2, alpha, beta, np.ascontiguousarray(rd[:3]),
+                        implicit, self.err_pos)
+            _chain_step(self.yaw, pred_y, target_y, d, h, cfg.k1, cfg.k2, alpha, beta, np.ascontiguousarray(rd[3:]),
+                        implicit, self.err_yaw)
+            _adapt_gains(self.delta, np.concatenate((self.err_pos[-1], self.err_yaw[-1])), h, cfg.rho, cfg.nu,
+                         cfg.leak_per_s, cfg.delta0, cfg.delta_max)
+        limit = cfg.rho * cfg.delta_max
+        top = np.concatenate((self.pos[-1], self.yaw[-1]))
+        fresh = used and h <= cfg.max_sample_age_s
+        self.own_rate = np.clip((top - top_before) / h, -limit, limit) if fresh else None
+        self.time_s = t
+        g = 1.0 - math.exp(-h * 2.0 * math.pi * cfg.feedforward_cutoff_hz)
+        self.lp1 += g * (top - self.lp1)
+        self.lp2 += g * (self.lp1 - self.lp2)
+        ff_p, ff_y = self.pos.copy(), self.yaw.reshape(-1).copy()
+        ff_p[-1], ff_y[-1] = self.lp2[:3], self.lp2[3]
+        return np.concatenate((self.pos.reshape(-1), self.yaw.reshape(-1))), np.concatenate((ff_p.reshape(-1), ff_y))
+
+
+@pytest.mark.parametrize("scheme", ["implicit", "explicit"])
+def test_compiled_step_matches_the_numpy_formulation_bit_for_bit(mission, scheme):
+    """Jittered, repeated, out-of-order, stale, missing and unknown samples, a gap, a 0.3 m start error."""
+    cfg = dataclasses.replace(mission.observer, scheme=scheme)
+    rng = np.random.default_rng(11)
+    plan = standin_plan(mission)
+    start = ReferenceSample.hover(2.0, np.array([6.3, 0.2, -4.0]))
+    fast, ref = LeaderObserver(cfg, start, {1: 1.0, 4: 2.0}), _NumpyObserver(cfg, start, {1: 1.0, 4: 2.0})
+    held = {}
+    for k in range(1, 900):
+        t = 2.0 + k * DT + (0.2 if k > 600 else 0.0)  # a 0.2 s gap: the own rate expires
+        for j in (1, 4, 7):
+            r = rng.uniform()
+            if r < 0.1 or j not in held:
+                ts = t - DT * rng.uniform(0.0, 3.0) - (0.15 if r < 0.03 else 0.0)  # some stale, some older
+                v = plan.evaluate(ts, 4)
+                held[j] = ReferenceSample(ts, v[:, :3] + rng.normal(scale=1e-3, size=(5, 3)) * (j != 1), v[:3, 3])
+            elif r < 0.8:
+                ts = t - DT * rng.uniform(0.0, 1.0)
+                v = plan.evaluate(ts, 4)
+                held[j] = ReferenceSample(ts, v[:, :3], v[:3, 3])
+        nb = {j: s for j, s in held.items() if rng.uniform() > 0.05}  # some missing this period
+        est_ref, ff_ref = ref.step(t, nb)
+        est = fast.step(t, nb)
+        assert np.array_equal(est.to_vector(), est_ref), k
+        assert np.array_equal(fast.feedforward().to_vector(), ff_ref), k
+        assert np.array_equal(fast.feedforward().to_vector(), ff_ref), k  # a second call gives the same
+        assert np.array_equal(fast.adaptive_gain, ref.delta), k
