@@ -173,6 +173,26 @@ def _extrapolate_into(pos: np.ndarray, yaw: np.ndarray, top: np.ndarray, has_top
 
 
 @njit(cache=True)
+def _position_offset_into(own: np.ndarray, pos: np.ndarray, tau: float,
+                          out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """``own[0] − extrapolate(sample, t + τ).position[0]`` (no top rate) into ``out`` (3,).
+
+    ``own`` and ``pos`` are position chains (orders, 3); the same Horner recurrence as
+    :func:`_extrapolate_into`, so the numbers are identical to extrapolating the whole sample. The
+    health check calls this per live neighbour and per control period.
+    """
+    n_p = pos.shape[0]
+    for a in range(3):
+        if tau == 0.0:
+            acc = pos[0, a]
+        else:
+            acc = 0.0
+            for j in range(n_p - 1, -1, -1):
+                acc = pos[j, a] + acc * tau / (j + 1)
+        out[a] = own[0, a] - acc
+
+
+@njit(cache=True)
 def _taylor(chain: np.ndarray, tau: float) -> np.ndarray:  # pragma: no cover - compiled
     """Order k of the result is Σ_{j ≥ k} chain_j τ^{j−k}/(j−k)! (Horner), chain (orders, axes)."""
     n, m = chain.shape
@@ -267,6 +287,199 @@ def _adapt_gains(delta: np.ndarray, e_top: np.ndarray, h: float, rho: float, nu:
         delta[c] = min(max(new, delta0), delta_max)
 
 
+# Layout of the observer's workspace vector: its state, the parameters and the scratch of the compiled
+# step, in one array so that the step takes few arguments and allocates nothing.
+_W_POS = 0
+"""x̂ position orders 0..4 × [x, y, z], row-major (15)."""
+_W_YAW = 15
+"""ψ̂ orders 0..2 (3)."""
+_W_DELTA = 18
+"""Δ̂ per channel [x, y, z, ψ] (4)."""
+_W_ERR_POS = 22
+"""Local errors of the last step, position (15)."""
+_W_ERR_YAW = 37
+"""Local errors of the last step, yaw (3)."""
+_W_LP1 = 40
+"""First low-pass section on [snap x, y, z, ψ̈] (4)."""
+_W_LP2 = 44
+"""Second low-pass section (4)."""
+_W_OWN_RATE = 48
+"""Rate of our own highest orders from the last step (4)."""
+_W_HAS_OWN_RATE = 52
+"""1.0 when the own rate is valid (``None`` in the numpy formulation otherwise)."""
+_W_PARAMS = 53
+"""Parameters, in the order of :data:`_PARAMS` (12)."""
+_PARAMS = ("k1", "k2", "alpha", "beta", "rho", "nu", "leak", "delta0", "delta_max", "max_age", "implicit",
+           "limit")
+_W_TARGET = 65
+"""Scratch: c = Σ_j a_ij x^j(t+h), position (15) then yaw (3)."""
+_W_EXT = 83
+"""Scratch: one neighbour's sample extrapolated, position (15) then yaw (3)."""
+_W_PRED = 101
+"""Scratch: the drift-only prediction of our state, position (15) then yaw (3)."""
+_W_TOP = 119
+"""Scratch: highest orders (4)."""
+_W_TOP_BEFORE = 123
+"""Scratch: our highest orders before the step (4)."""
+_W_SIGN_GAIN = 127
+"""Scratch: ρ Δ̂ (4)."""
+_W_SIZE = 131
+
+# Columns of the per-neighbour table (one row per neighbour in ``weights``).
+_N_ORDER = 0
+"""Row i: the row of the i-th neighbour used this step (the caller's order)."""
+_N_TIME = 1
+"""Time of this step's sample (s)."""
+_N_POS = 2
+"""This step's sample, position orders × axes (15)."""
+_N_YAW = 17
+"""This step's sample, yaw (3)."""
+_N_HAS_LAST = 20
+"""1.0 once a sample of this neighbour was seen."""
+_N_LAST_TIME = 21
+"""Time of the last sample seen (s)."""
+_N_HAS_RATE = 22
+"""1.0 when the rate below is valid."""
+_N_LAST_TOP = 23
+"""Highest orders [snap x, y, z, ψ̈] of the last sample (4)."""
+_N_RATE = 27
+"""Their rate by differencing (4)."""
+_N_WEIGHT = 31
+"""a_ij."""
+_N_SIZE = 32
+
+
+@njit(cache=True)
+def _clip(x: float, lo: float, hi: float) -> float:  # pragma: no cover - compiled
+    """``np.clip`` on one number, signed zeros and NaN included (a value equal to a bound is kept)."""
+    if x != x or lo != lo or hi != hi:
+        return x + lo + hi
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@njit(cache=True)
+def _observer_step(time_s: float, h: float, g: float, n_used: int, nb: np.ndarray, ws: np.ndarray,
+                   out_pos: np.ndarray, out_yaw: np.ndarray, ff_pos: np.ndarray,
+                   ff_yaw: np.ndarray) -> None:  # pragma: no cover - compiled
+    """One :meth:`LeaderObserver.step` (h > 0) on the workspace ``ws``, in place.
+
+    The neighbours used are the rows ``nb[:n_used, _N_ORDER]`` of the per-neighbour table ``nb``, in
+    the caller's order. The arithmetic is that of the per-neighbour numpy formulation, operation by
+    operation in the same order, so the results are bit-identical to it. The new estimate is written
+    to ``out_pos``/``out_yaw``, the feed-forward (snap and ψ̈ low-passed) to ``ff_pos``/``ff_yaw``.
+    """
+    params = ws[_W_PARAMS:_W_PARAMS + 12]
+    k1, k2, alpha, beta, rho = params[0], params[1], params[2], params[3], params[4]
+    max_age = params[9]
+    implicit = params[10] != 0.0
+    limit = params[11]
+    pos = ws[_W_POS:_W_POS + 15].reshape((POSITION_ORDERS, 3))
+    yaw = ws[_W_YAW:_W_YAW + 3]
+    delta = ws[_W_DELTA:_W_DELTA + 4]
+    err_pos = ws[_W_ERR_POS:_W_ERR_POS + 15].reshape((POSITION_ORDERS, 3))
+    err_yaw = ws[_W_ERR_YAW:_W_ERR_YAW + 3].reshape((YAW_ORDERS, 1))
+    lp1 = ws[_W_LP1:_W_LP1 + 4]
+    lp2 = ws[_W_LP2:_W_LP2 + 4]
+    own_rate = ws[_W_OWN_RATE:_W_OWN_RATE + 4]
+    target_p = ws[_W_TARGET:_W_TARGET + 15].reshape((POSITION_ORDERS, 3))
+    target_y = ws[_W_TARGET + 15:_W_TARGET + 18].reshape((YAW_ORDERS, 1))
+    ext_p = ws[_W_EXT:_W_EXT + 15].reshape((POSITION_ORDERS, 3))
+    ext_y = ws[_W_EXT + 15:_W_EXT + 18]
+    pred_p = ws[_W_PRED:_W_PRED + 15].reshape((POSITION_ORDERS, 3))
+    pred_y = ws[_W_PRED + 15:_W_PRED + 18]
+    top = ws[_W_TOP:_W_TOP + 4]
+    top_before = ws[_W_TOP_BEFORE:_W_TOP_BEFORE + 4]
+    sign_gain = ws[_W_SIGN_GAIN:_W_SIGN_GAIN + 4]
+    target_p[:, :] = 0.0
+    target_y[:, :] = 0.0
+    d = 0.0
+    for i in range(n_used):
+        row = nb[int(nb[i, _N_ORDER])]
+        t_s = row[_N_TIME]
+        p = row[_N_POS:_N_POS + 15].reshape((POSITION_ORDERS, 3))
+        y = row[_N_YAW:_N_YAW + 3]
+        for a in range(3):
+            top[a] = p[POSITION_ORDERS - 1, a]
+        top[3] = y[YAW_ORDERS - 1]
+        # rate of the neighbour's highest orders by differencing its last two samples
+        has_rate = False
+        if row[_N_HAS_LAST] == 0.0 or t_s < row[_N_LAST_TIME]:
+            row[_N_HAS_LAST] = 1.0
+            row[_N_LAST_TIME] = t_s
+            row[_N_HAS_RATE] = 0.0
+            row[_N_LAST_TOP:_N_LAST_TOP + 4] = top
+        elif t_s == row[_N_LAST_TIME]:
+            has_rate = row[_N_HAS_RATE] != 0.0
+        else:
+            dt = t_s - row[_N_LAST_TIME]
+            if dt <= max_age:
+                has_rate = True
+                for c in range(4):
+                    row[_N_RATE + c] = _clip((top[c] - row[_N_LAST_TOP + c]) / dt, -limit, limit)
+            row[_N_LAST_TIME] = t_s
+            row[_N_HAS_RATE] = 1.0 if has_rate else 0.0
+            row[_N_LAST_TOP:_N_LAST_TOP + 4] = top
+        w = row[_N_WEIGHT]
+        tau = time_s - t_s
+        if tau == 0.0:
+            src_p, src_y = p, y
+        else:
+            _extrapolate_into(p, y, row[_N_RATE:_N_RATE + 4], has_rate, tau, ext_p, ext_y)
+            src_p, src_y = ext_p, ext_y
+        for k in range(POSITION_ORDERS):
+            for a in range(3):
+                target_p[k, a] += w * src_p[k, a]
+        for k in range(YAW_ORDERS):
+            target_y[k, 0] += w * src_y[k]
+        d += w
+    for a in range(3):
+        top_before[a] = pos[POSITION_ORDERS - 1, a]
+    top_before[3] = yaw[YAW_ORDERS - 1]
+    # the linear (nilpotent) chain integrated exactly, with the neighbours' Taylor rule
+    has_own = ws[_W_HAS_OWN_RATE] != 0.0 and h <= max_age
+    _extrapolate_into(pos, yaw, own_rate, has_own, h, pred_p, pred_y)
+    if n_used == 0:
+        # no information: dead-reckon along the estimated chain, adaptation frozen
+        pos[:, :] = pred_p
+        yaw[:] = pred_y
+        err_pos[:, :] = 0.0
+        err_yaw[:, :] = 0.0
+    else:
+        for c in range(4):
+            sign_gain[c] = rho * delta[c]
+        _chain_step(pos, pred_p, target_p, d, h, k1, k2, alpha, beta, sign_gain[0:3], implicit, err_pos)
+        _chain_step(yaw.reshape((YAW_ORDERS, 1)), pred_y.reshape((YAW_ORDERS, 1)), target_y, d, h, k1, k2,
+                    alpha, beta, sign_gain[3:4], implicit, err_yaw)
+        for a in range(3):
+            top[a] = err_pos[POSITION_ORDERS - 1, a]
+        top[3] = err_yaw[YAW_ORDERS - 1, 0]
+        _adapt_gains(delta, top, h, rho, params[5], params[6], params[7], params[8])
+    for a in range(3):
+        top[a] = pos[POSITION_ORDERS - 1, a]
+    top[3] = yaw[YAW_ORDERS - 1]
+    if n_used > 0 and h <= max_age:
+        for c in range(4):
+            own_rate[c] = _clip((top[c] - top_before[c]) / h, -limit, limit)
+        ws[_W_HAS_OWN_RATE] = 1.0
+    else:
+        ws[_W_HAS_OWN_RATE] = 0.0
+    for c in range(4):
+        lp1[c] += g * (top[c] - lp1[c])
+    for c in range(4):
+        lp2[c] += g * (lp1[c] - lp2[c])
+    out_pos[:, :] = pos
+    out_yaw[:] = yaw
+    ff_pos[:, :] = pos
+    ff_yaw[:] = yaw
+    for a in range(3):
+        ff_pos[POSITION_ORDERS - 1, a] = lp2[a]
+    ff_yaw[YAW_ORDERS - 1] = lp2[3]
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernels now, not inside the first control step."""
     xhat = np.zeros((2, 1))
@@ -277,6 +490,10 @@ def warm_up() -> None:
     p, y = np.zeros((5, 3)), np.zeros(3)
     _extrapolate_into(p, y, _NO_TOP, False, 0.004, p.copy(), y.copy())
     _extrapolate_into(p, y, np.zeros(4), True, 0.004, p.copy(), y.copy())
+    _position_offset_into(p, p, 0.004, y.copy())
+    nb = np.zeros((1, _N_SIZE))
+    nb[:, _N_WEIGHT] = 1.0
+    _observer_step(0.004, 0.004, 0.1, 1, nb, np.zeros(_W_SIZE), p.copy(), y.copy(), p.copy(), y.copy())
 
 
 class LeaderObserver:
@@ -289,7 +506,8 @@ class LeaderObserver:
     initial
         Initial estimate x̂(0) (any value; e.g. zeros, or the formation point at rest).
     weights
-        a_ij for every agent j this follower hears (leader included), normally 1.
+        a_ij for every agent j this follower hears (leader included), normally 1; fixed for the
+        observer's life.
     """
 
     def __init__(self, config: ObserverConfig, initial: ReferenceSample,
@@ -301,21 +519,41 @@ class LeaderObserver:
                 raise ValueError(f"weight a_ij of neighbour {j} must be finite and > 0, got {w}")
         self.config = config
         self.weights = dict(weights)
-        self._alpha = config.m / config.n
-        self._beta = config.n / config.m
-        self._implicit = config.scheme == "implicit"
         self.time_s = float(initial.time_s)
-        self._pos = np.array(initial.position, dtype=float).reshape(POSITION_ORDERS, 3)
-        self._yaw = np.array(initial.yaw, dtype=float).reshape(YAW_ORDERS, 1)
-        self._delta = np.full(4, config.delta0)
-        self._err_pos = np.zeros((POSITION_ORDERS, 3))
-        self._err_yaw = np.zeros((YAW_ORDERS, 1))
+        # the per-period state lives in two preallocated arrays the compiled step updates in place;
+        # the named attributes are views into them
+        ws = np.zeros(_W_SIZE)
+        self._ws = ws
+        self._pos = ws[_W_POS:_W_POS + 15].reshape(POSITION_ORDERS, 3)
+        self._yaw = ws[_W_YAW:_W_YAW + 3]
+        self._delta = ws[_W_DELTA:_W_DELTA + 4]
+        self._err_pos = ws[_W_ERR_POS:_W_ERR_POS + 15].reshape(POSITION_ORDERS, 3)
+        self._err_yaw = ws[_W_ERR_YAW:_W_ERR_YAW + 3]
+        self._lp2 = ws[_W_LP2:_W_LP2 + 4]
+        self._pos[:] = np.array(initial.position, dtype=float).reshape(POSITION_ORDERS, 3)
+        self._yaw[:] = np.array(initial.yaw, dtype=float).reshape(YAW_ORDERS)
+        self._delta[:] = config.delta0
         # feed-forward low-pass: two first-order sections on [snap x, y, z, ψ̈]
-        top = np.concatenate((self._pos[-1], self._yaw[-1]))
-        self._lp1 = top.copy()
-        self._lp2 = top.copy()
-        self._own_rate: np.ndarray | None = None
-        self._last_top: dict[int, tuple[float, np.ndarray, np.ndarray | None]] = {}
+        ws[_W_LP1:_W_LP1 + 3] = self._pos[-1]
+        ws[_W_LP1 + 3] = self._yaw[-1]
+        self._lp2[:] = ws[_W_LP1:_W_LP1 + 4]
+        params = {"k1": config.k1, "k2": config.k2, "alpha": config.m / config.n, "beta": config.n / config.m,
+                  "rho": config.rho, "nu": config.nu, "leak": config.leak_per_s, "delta0": config.delta0,
+                  "delta_max": config.delta_max, "max_age": config.max_sample_age_s,
+                  "implicit": 1.0 if config.scheme == "implicit" else 0.0, "limit": config.rho * config.delta_max}
+        ws[_W_PARAMS:_W_PARAMS + len(_PARAMS)] = [params[name] for name in _PARAMS]
+        self._max_age = float(config.max_sample_age_s)
+        self._row = {j: s for s, j in enumerate(self.weights)}
+        nb = np.zeros((len(self._row), _N_SIZE))
+        nb[:, _N_WEIGHT] = list(self.weights.values())
+        self._nb = nb
+        self._nb_order = nb[:, _N_ORDER]
+        self._nb_time = nb[:, _N_TIME]
+        self._nb_pos = nb[:, _N_POS:_N_POS + 15].reshape(-1, POSITION_ORDERS, 3)
+        self._nb_yaw = nb[:, _N_YAW:_N_YAW + 3]
+        self._gain_h = math.nan
+        self._gain = 0.0
+        self._ff: tuple[np.ndarray, np.ndarray] | None = None
         self.neighbours_used: int = 0
         """Neighbours that contributed to the last step."""
 
@@ -323,12 +561,17 @@ class LeaderObserver:
     @property
     def estimate(self) -> ReferenceSample:
         """The raw estimate x̂ of the leader reference at :attr:`time_s`."""
-        return ReferenceSample(self.time_s, self._pos.copy(), self._yaw.reshape(-1).copy())
+        return ReferenceSample(self.time_s, self._pos.copy(), self._yaw.copy())
 
     def feedforward(self) -> ReferenceSample:
         """What the follower's controller gets: the estimate with snap and ψ̈ low-passed."""
+        ff = self._ff
+        if ff is not None:
+            # the step computed it into arrays nobody else holds: hand them over once
+            self._ff = None
+            return ReferenceSample(self.time_s, ff[0], ff[1])
         p = self._pos.copy()
-        y = self._yaw.reshape(-1).copy()
+        y = self._yaw.copy()
         p[-1] = self._lp2[:3]
         y[-1] = self._lp2[3]
         return ReferenceSample(self.time_s, p, y)
@@ -341,7 +584,7 @@ class LeaderObserver:
     @property
     def local_error(self) -> tuple[np.ndarray, np.ndarray]:
         """Local consensus errors e_k of the last step: position (5, 3) and yaw (3,)."""
-        return self._err_pos.copy(), self._err_yaw.reshape(-1).copy()
+        return self._err_pos.copy(), self._err_yaw.copy()
 
     # -- step --------------------------------------------------------------
     def step(self, time_s: float, neighbours: Mapping[int, ReferenceSample]) -> ReferenceSample:
@@ -362,75 +605,32 @@ class LeaderObserver:
         ReferenceSample
             The new raw estimate.
         """
-        h = float(time_s) - self.time_s
+        t = float(time_s)
+        h = t - self.time_s
         if not h > 0.0:
             return self.estimate
-        cfg = self.config
-        target_p = np.zeros((POSITION_ORDERS, 3))
-        target_y = np.zeros((YAW_ORDERS, 1))
-        d = 0.0
+        rows = self._row
+        max_age = self._max_age
+        nb_order, nb_time, nb_pos, nb_yaw = self._nb_order, self._nb_time, self._nb_pos, self._nb_yaw
         used = 0
         for j, sample in neighbours.items():
-            w = self.weights.get(j)
-            if w is None or abs(time_s - sample.time_s) > cfg.max_sample_age_s:
+            s = rows.get(j)
+            if s is None or abs(time_s - sample.time_s) > max_age:
                 continue
-            s = extrapolate(sample, time_s, self._top_rate(j, sample))
-            target_p += w * np.asarray(s.position, dtype=float)
-            target_y[:, 0] += w * np.asarray(s.yaw, dtype=float)
-            d += w
+            nb_time[s] = sample.time_s
+            nb_pos[s] = sample.position
+            nb_yaw[s] = sample.yaw
+            nb_order[used] = s
             used += 1
         self.neighbours_used = used
-        top_before = np.concatenate((self._pos[-1], self._yaw[-1]))
-        # the linear (nilpotent) chain x̂̇_k = x̂_{k+1} integrated exactly, with the same
-        # Taylor rule the neighbours' samples are extrapolated with
-        own_rate = self._own_rate if h <= cfg.max_sample_age_s else None
-        pred = extrapolate(self.estimate, time_s, own_rate)
-        pred_p = np.array(pred.position)
-        pred_y = np.array(pred.yaw).reshape(YAW_ORDERS, 1)
-        if used == 0:
-            # no information: dead-reckon along the estimated chain, adaptation frozen
-            self._pos = pred_p
-            self._yaw = pred_y
-            self._err_pos[:] = 0.0
-            self._err_yaw[:] = 0.0
-        else:
-            rho_delta = cfg.rho * self._delta
-            _chain_step(self._pos, pred_p, target_p, d, h, cfg.k1, cfg.k2, self._alpha, self._beta,
-                        np.ascontiguousarray(rho_delta[:3]), self._implicit, self._err_pos)
-            _chain_step(self._yaw, pred_y, target_y, d, h, cfg.k1, cfg.k2, self._alpha, self._beta,
-                        np.ascontiguousarray(rho_delta[3:]), self._implicit, self._err_yaw)
-            self._adapt(h, np.concatenate((self._err_pos[-1], self._err_yaw[-1])))
-        limit = cfg.rho * cfg.delta_max
-        top_after = np.concatenate((self._pos[-1], self._yaw[-1]))
-        fresh = used and h <= cfg.max_sample_age_s
-        self._own_rate = np.clip((top_after - top_before) / h, -limit, limit) if fresh else None
-        self.time_s = float(time_s)
-        self._filter(h)
-        return self.estimate
-
-    def _top_rate(self, j: int, sample: ReferenceSample) -> np.ndarray | None:
-        """Rate of neighbour j's highest orders, by differencing its last two samples."""
-        top = np.concatenate((np.asarray(sample.position, dtype=float)[-1], np.asarray(sample.yaw, dtype=float)[-1:]))
-        last = self._last_top.get(j)
-        if last is None or sample.time_s < last[0]:
-            self._last_top[j] = (sample.time_s, top, None)
-            return None
-        if sample.time_s == last[0]:
-            return last[2]
-        dt = sample.time_s - last[0]
-        rate = None
-        if dt <= self.config.max_sample_age_s:
-            limit = self.config.rho * self.config.delta_max
-            rate = np.clip((top - last[1]) / dt, -limit, limit)
-        self._last_top[j] = (sample.time_s, top, rate)
-        return rate
-
-    def _adapt(self, h: float, e_top: np.ndarray) -> None:
-        cfg = self.config
-        _adapt_gains(self._delta, e_top, h, cfg.rho, cfg.nu, cfg.leak_per_s, cfg.delta0, cfg.delta_max)
-
-    def _filter(self, h: float) -> None:
-        top = np.concatenate((self._pos[-1], self._yaw[-1]))
-        g = 1.0 - math.exp(-h * 2.0 * math.pi * self.config.feedforward_cutoff_hz)
-        self._lp1 += g * (top - self._lp1)
-        self._lp2 += g * (self._lp1 - self._lp2)
+        if h != self._gain_h:
+            self._gain_h = h
+            self._gain = 1.0 - math.exp(-h * 2.0 * math.pi * self.config.feedforward_cutoff_hz)
+        out_p = np.empty((POSITION_ORDERS, 3))
+        out_y = np.empty(YAW_ORDERS)
+        ff_p = np.empty((POSITION_ORDERS, 3))
+        ff_y = np.empty(YAW_ORDERS)
+        _observer_step(t, h, self._gain, used, self._nb, self._ws, out_p, out_y, ff_p, ff_y)
+        self.time_s = t
+        self._ff = (ff_p, ff_y)
+        return ReferenceSample(t, out_p, out_y)
