@@ -40,21 +40,18 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ffcommon.actuators import normalised_command
 from ffcommon.control_config import IndiGains
 from ffcommon.frames import GRAVITY_M_S2
 from ffcommon.measurement import Measurement
-from ffcommon.mission import VehicleParams, allocation_matrix, yaw_inertia_matrix
+from ffcommon.mission import VehicleParams
 from ffcommon.reference import ReferenceSample
-from onboard.errors import ControllerInputError, ControllerNotResetError
-from onboard.filters import butterworth_coefficients, filter_reset, filter_step
+# THRUST_HEADROOM and MIN_THRUST_FRACTION are re-exported: they are part of this module's documented interface
+from onboard.controller_base import (MIN_THRUST_FRACTION, N_VEHICLE_PARAMS, OUT_DIAG, P_KF, P_LATENCY, P_MASS,
+                                     P_MAX_TILT, P_SPAN, P_TAU_M, P_TMAX, P_TMIN, P_WMAX, P_WMIN, THRUST_HEADROOM,
+                                     TrackingControllerBase, _quat_to_rot)
+from onboard.errors import ControllerNotResetError
+from onboard.filters import filter_step
 from onboard.flatness import _cross, _dot, _norm, accelerations_from_snap, attitude_from_thrust_yaw, rates_from_jerk
-
-THRUST_HEADROOM: float = 0.95
-"""Fraction of the maximum total thrust the outer loop may ask for (the rest is left for moments)."""
-
-MIN_THRUST_FRACTION: float = 0.05
-"""Smallest collective thrust (fraction of the maximum) the outer loop asks for, to keep attitude authority."""
 
 NEWTON_ITERATIONS: int = 5
 """Newton iterations of the motor-model inversion from the measured rotor speeds (quadratic convergence)."""
@@ -67,6 +64,11 @@ _D_FLAGS = 3
 _D_YAW_SCALE = 4
 _D_NU = 5
 _N_DIAG = 9
+
+# INDI's entries after the vehicle scalars in the kernel's parameter vector
+_P_MOTOR_GAIN = N_VEHICLE_PARAMS
+_P_MAX_FB = N_VEHICLE_PARAMS + 1
+_P_FEEDFORWARD = N_VEHICLE_PARAMS + 2
 
 
 @dataclass(frozen=True)
@@ -89,23 +91,6 @@ class IndiDiagnostics:
     """ω_c (rad/s), rotors 1..4."""
     commanded_wrench: np.ndarray
     """[μx, μy, μz, T] the inversion was asked for, before saturation (N·m, FRD; N)."""
-
-
-@njit(cache=True)
-def _quat_to_rot(q: np.ndarray) -> np.ndarray:
-    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
-    r = np.empty((3, 3))
-    r[0, 0] = 1 - 2 * (y * y + z * z)
-    r[0, 1] = 2 * (x * y - w * z)
-    r[0, 2] = 2 * (x * z + w * y)
-    r[1, 0] = 2 * (x * y + w * z)
-    r[1, 1] = 1 - 2 * (x * x + z * z)
-    r[1, 2] = 2 * (y * z - w * x)
-    r[2, 0] = 2 * (x * z - w * y)
-    r[2, 1] = 2 * (y * z + w * x)
-    r[2, 2] = 1 - 2 * (x * x + y * y)
-    return r
 
 
 @njit(cache=True)
@@ -318,13 +303,33 @@ def allocate(nu: np.ndarray, omega_now: np.ndarray, g1: np.ndarray, g1inv: np.nd
 
 @njit(cache=True)
 def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np.ndarray, quat: np.ndarray,
-                 rotor: np.ndarray, ref_p: np.ndarray, ref_yaw: np.ndarray,
-                 kx: np.ndarray, kv: np.ndarray, ka: np.ndarray, kxi: np.ndarray, kom: np.ndarray,
-                 feedforward: bool, mass: float, inertia: np.ndarray, g1: np.ndarray, g1inv: np.ndarray,
-                 g2: np.ndarray, tau_m: float, motor_gain: float, wmin: float, wmax: float, kf: float,
-                 tmax: float, tmin: float, max_tilt: float, latency: float, max_fb: float,
-                 fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fstate: np.ndarray, fy: np.ndarray, fdy: np.ndarray,
-                 u: np.ndarray, out_w: np.ndarray, diag: np.ndarray) -> None:
+                 rotor: np.ndarray, ref_p: np.ndarray, ref_yaw: np.ndarray, vec: np.ndarray, par: np.ndarray,
+                 fcoef: np.ndarray, alloc: np.ndarray, filt: np.ndarray, out: np.ndarray) -> None:
+    """One INDI period; the packed arrays are those of :class:`onboard.controller_base.TrackingControllerBase`.
+
+    ``vec`` rows: K_x, K_v, K_a, K_ξ, K_Ω, inertia; ``par``: the vehicle scalars, then k_ω, the feedback
+    acceleration limit and the feed-forward switch. Writes ω_c, the normalised command and the diagnostics
+    into ``out``.
+    """
+    kx, kv, ka, kxi, kom, inertia = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5]
+    mass = par[P_MASS]
+    tau_m = par[P_TAU_M]
+    wmin = par[P_WMIN]
+    wmax = par[P_WMAX]
+    kf = par[P_KF]
+    tmax = par[P_TMAX]
+    tmin = par[P_TMIN]
+    max_tilt = par[P_MAX_TILT]
+    latency = par[P_LATENCY]
+    motor_gain = par[_P_MOTOR_GAIN]
+    max_fb = par[_P_MAX_FB]
+    feedforward = par[_P_FEEDFORWARD] != 0.0
+    fa, fb, fc = fcoef[0], fcoef[1], fcoef[2]
+    g1, g1inv, g2 = alloc[0], alloc[1], alloc[2]
+    fstate = filt[0:2]
+    fy, fdy, u = filt[2], filt[3], filt[4]
+    out_w = out[0:4]
+    diag = out[OUT_DIAG:]
     rot = _quat_to_rot(quat)
     if latency > 0.0:
         rot, pos, vel = predict_pose(rot, pos, vel, acc_frd, gyro, latency)
@@ -416,16 +421,13 @@ def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np
     diag[_D_YAW_SCALE] = yaw_scale
     for i in range(4):
         diag[_D_NU + i] = nu[i]
+    # the normalised command of ffcommon.actuators.normalised_command, same operations
+    span = par[P_SPAN]
+    for i in range(4):
+        out[4 + i] = min(max((out_w[i] - wmin) / span, 0.0), 1.0)
 
 
-def _check_vector(value: np.ndarray, n: int, field: str) -> np.ndarray:
-    a = np.ascontiguousarray(value, dtype=float)
-    if a.shape != (n,):
-        raise ControllerInputError(field, f"expected shape ({n},), got {a.shape}")
-    return a
-
-
-class IndiController:
+class IndiController(TrackingControllerBase):
     """The INDI + flatness tracking controller of [14] (see the module docstring).
 
     Parameters
@@ -446,53 +448,24 @@ class IndiController:
 
     def __init__(self, vehicle: VehicleParams, gains: IndiGains, control_rate_hz: float, *,
                  pose_latency_s: float = 0.0) -> None:
-        if not control_rate_hz > 0.0:
-            raise ControllerInputError("control_rate_hz", f"must be > 0, got {control_rate_hz}")
-        if not (0.0 <= pose_latency_s < 1.0):
-            raise ControllerInputError("pose_latency_s", f"must be in [0, 1) s, got {pose_latency_s}")
-        self.pose_latency_s = float(pose_latency_s)
-        self.vehicle = vehicle
-        self.gains = gains
-        self.control_rate_hz = float(control_rate_hz)
-        coeffs = butterworth_coefficients(gains.filter_cutoff_hz, control_rate_hz)
-        self._fa, self._fb, self._fc = coeffs.a, coeffs.b, coeffs.c
-        self._fstate = np.zeros((2, 13))
-        self._fy = np.zeros(13)
-        self._fdy = np.zeros(13)
-        self._u = np.zeros(13)
-        self._g1 = np.ascontiguousarray(allocation_matrix(vehicle))
-        self._g1inv = np.ascontiguousarray(np.linalg.inv(self._g1))
-        self._g2 = np.ascontiguousarray(yaw_inertia_matrix(vehicle))
-        inertia = np.asarray(vehicle.inertia_kg_m2, dtype=float)
-        self._inertia = np.ascontiguousarray(np.diag(inertia) if inertia.ndim == 2 else inertia)
-        self._kx = np.ascontiguousarray(gains.k_x, dtype=float)
-        self._kv = np.ascontiguousarray(gains.k_v, dtype=float)
-        self._ka = np.ascontiguousarray(gains.k_a, dtype=float)
-        self._kxi = np.ascontiguousarray(gains.k_xi, dtype=float)
-        self._kom = np.ascontiguousarray(gains.k_omega, dtype=float)
-        self._tmax = THRUST_HEADROOM * vehicle.max_total_thrust_n
-        self._tmin = max(MIN_THRUST_FRACTION * vehicle.max_total_thrust_n,
-                         4.0 * vehicle.thrust_coefficient * vehicle.rotor_speed_min_rad_s ** 2)
-        self._out_w = np.zeros(4)
-        self._diag = np.zeros(_N_DIAG)
-        self._is_reset = False
+        super().__init__(vehicle, gains, control_rate_hz, pose_latency_s, 13, _N_DIAG)
+        self._vec = np.ascontiguousarray(np.stack([np.asarray(k, dtype=float) for k in (
+            gains.k_x, gains.k_v, gains.k_a, gains.k_xi, gains.k_omega, self._inertia)]))
+        self._kx, self._kv, self._ka, self._kxi, self._kom = (self._vec[i] for i in range(5))
+        self._par = np.array(self._vehicle_params() + [float(gains.motor_speed_gain),
+                                                       float(gains.max_feedback_acceleration_m_s2),
+                                                       1.0 if gains.feedforward else 0.0])
 
     # ------------------------------------------------------------------
     def reset(self, measurement: Measurement) -> None:
         """Initialise the filters at rest on ``measurement`` (call before the first :meth:`update`)."""
-        q = _check_vector(measurement.quaternion, 4, "measurement.quaternion")
-        rot = _quat_to_rot(q)
-        acc = _check_vector(measurement.accel_frd, 3, "measurement.accel_frd")
-        rotor = _check_vector(measurement.rotor_speeds_rad_s, 4, "measurement.rotor_speeds_rad_s")
+        rot, a, gyro, rotor = self._reset_inputs(measurement)
         u = np.zeros(13)
-        u[0:3] = rot @ acc
-        u[2] += GRAVITY_M_S2
+        u[0:3] = a
         u[3:6] = -(self.vehicle.thrust_coefficient * float(rotor @ rotor) / self.vehicle.mass_kg) * rot[:, 2]
-        u[6:9] = _check_vector(measurement.gyro_frd, 3, "measurement.gyro_frd")
+        u[6:9] = gyro
         u[9:13] = rotor
-        filter_reset(self._fstate, u, self._fa, self._fy, self._fdy)
-        self._out_w[:] = rotor
-        self._is_reset = True
+        self._finish_reset(u, rotor)
 
     def update(self, measurement: Measurement, reference: ReferenceSample) -> np.ndarray:
         """One control period: normalised motor commands u ∈ [0, 1]⁴ (``ffcommon.actuators`` mapping).
@@ -505,22 +478,13 @@ class IndiController:
         if not self._is_reset:
             raise ControllerNotResetError(type(self).__name__)
         m = measurement
-        _indi_kernel(np.ascontiguousarray(m.accel_frd, dtype=float), np.ascontiguousarray(m.gyro_frd, dtype=float),
-                     np.ascontiguousarray(m.position_ned, dtype=float),
-                     np.ascontiguousarray(m.velocity_ned, dtype=float),
-                     np.ascontiguousarray(m.quaternion, dtype=float),
-                     np.ascontiguousarray(m.rotor_speeds_rad_s, dtype=float),
-                     np.ascontiguousarray(reference.position, dtype=float),
-                     np.ascontiguousarray(reference.yaw, dtype=float),
-                     self._kx, self._kv, self._ka, self._kxi, self._kom, bool(self.gains.feedforward),
-                     float(self.vehicle.mass_kg), self._inertia, self._g1, self._g1inv, self._g2,
-                     float(self.vehicle.motor_time_constant_s), float(self.gains.motor_speed_gain),
-                     float(self.vehicle.rotor_speed_min_rad_s),
-                     float(self.vehicle.rotor_speed_max_rad_s), float(self.vehicle.thrust_coefficient),
-                     self._tmax, self._tmin, float(self.vehicle.max_tilt_rad), self.pose_latency_s,
-                     float(self.gains.max_feedback_acceleration_m_s2), self._fa, self._fb, self._fc, self._fstate, self._fy, self._fdy, self._u,
-                     self._out_w, self._diag)
-        return normalised_command(self._out_w, self.vehicle)
+        c = np.ascontiguousarray
+        _indi_kernel(c(m.accel_frd, dtype=float), c(m.gyro_frd, dtype=float), c(m.position_ned, dtype=float),
+                     c(m.velocity_ned, dtype=float), c(m.quaternion, dtype=float),
+                     c(m.rotor_speeds_rad_s, dtype=float), c(reference.position, dtype=float),
+                     c(reference.yaw, dtype=float), self._vec, self._par, self._fcoef, self._alloc, self._filt,
+                     self._out)
+        return self._cmd.copy()
 
     # ------------------------------------------------------------------
     @property

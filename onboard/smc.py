@@ -38,20 +38,26 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ffcommon.actuators import normalised_command
 from ffcommon.control_config import SmcGains
 from ffcommon.frames import GRAVITY_M_S2
 from ffcommon.measurement import Measurement
-from ffcommon.mission import VehicleParams, allocation_matrix, yaw_inertia_matrix
+from ffcommon.mission import VehicleParams
 from ffcommon.reference import ReferenceSample
-from onboard.errors import ControllerInputError, ControllerNotResetError
-from onboard.filters import butterworth_coefficients, filter_reset, filter_step
+from onboard.controller_base import (N_VEHICLE_PARAMS, OUT_DIAG, P_KF, P_LATENCY, P_MASS, P_MAX_TILT, P_SPAN, P_TAU_M,
+                                     P_TMAX, P_TMIN, P_WMAX, P_WMIN, TrackingControllerBase, _quat_to_rot)
+from onboard.errors import ControllerNotResetError
+from onboard.filters import filter_step
 from onboard.flatness import _norm, accelerations_from_snap, attitude_from_thrust_yaw, rates_from_jerk
-from onboard.indi import (MIN_THRUST_FRACTION, THRUST_HEADROOM, _check_vector, _quat_to_rot, allocate, attitude_error,
-                          predict_pose)
+from onboard.indi import allocate, attitude_error, predict_pose
 
 JERK_COMMAND_LIMIT_M_S3: float = 80.0
 """Anti-windup bound on ‖j_c‖ (m/s³); the roulette needs ≤ 41."""
+
+# the SMC's entries after the vehicle scalars in the kernel's parameter vector
+_P_PHI = N_VEHICLE_PARAMS
+_P_MAX_FB = N_VEHICLE_PARAMS + 1
+_P_H = N_VEHICLE_PARAMS + 2
+_N_DIAG = 3
 
 
 @dataclass(frozen=True)
@@ -77,13 +83,34 @@ def _sat(x: float) -> float:
 
 @njit(cache=True)
 def _smc_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np.ndarray, quat: np.ndarray,
-                rotor: np.ndarray, ref_p: np.ndarray, ref_yaw: np.ndarray, lam: np.ndarray, eta: np.ndarray,
-                phi: float, max_fb: float, kxi: np.ndarray, kom: np.ndarray, h: float, mass: float, inertia: np.ndarray,
-                g1: np.ndarray, g1inv: np.ndarray, g2: np.ndarray, tau_m: float, wmin: float, wmax: float,
-                kf: float, tmax: float, tmin: float, max_tilt: float, latency: float,
-                fa: np.ndarray, fb: np.ndarray, fc: np.ndarray, fstate: np.ndarray, fy: np.ndarray, fdy: np.ndarray,
-                u: np.ndarray, t_c: np.ndarray, j_c: np.ndarray, s_out: np.ndarray, out_w: np.ndarray,
-                diag: np.ndarray) -> None:
+                rotor: np.ndarray, ref_p: np.ndarray, ref_yaw: np.ndarray, vec: np.ndarray, par: np.ndarray,
+                fcoef: np.ndarray, alloc: np.ndarray, filt: np.ndarray, ext: np.ndarray, out: np.ndarray) -> None:
+    """One SMC period; the packed arrays are those of :class:`onboard.controller_base.TrackingControllerBase`.
+
+    ``vec`` rows: λ, η, K_ξ, K_Ω, inertia; ``par``: the vehicle scalars, then φ, the feedback snap limit and the
+    control period; ``ext`` rows: t_c, j_c (the dynamic extension, updated) and s (written). Writes ω_c, the
+    normalised command and the diagnostics into ``out``.
+    """
+    lam, eta, kxi, kom, inertia = vec[0], vec[1], vec[2], vec[3], vec[4]
+    mass = par[P_MASS]
+    tau_m = par[P_TAU_M]
+    wmin = par[P_WMIN]
+    wmax = par[P_WMAX]
+    kf = par[P_KF]
+    tmax = par[P_TMAX]
+    tmin = par[P_TMIN]
+    max_tilt = par[P_MAX_TILT]
+    latency = par[P_LATENCY]
+    phi = par[_P_PHI]
+    max_fb = par[_P_MAX_FB]
+    h = par[_P_H]
+    fa, fb, fc = fcoef[0], fcoef[1], fcoef[2]
+    g1, g1inv, g2 = alloc[0], alloc[1], alloc[2]
+    fstate = filt[0:2]
+    fy, fdy, u = filt[2], filt[3], filt[4]
+    t_c, j_c, s_out = ext[0], ext[1], ext[2]
+    out_w = out[0:4]
+    diag = out[OUT_DIAG:]
     rot = _quat_to_rot(quat)
     if latency > 0.0:
         rot, pos, vel = predict_pose(rot, pos, vel, acc_frd, gyro, latency)
@@ -164,9 +191,13 @@ def _smc_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np.
     diag[0] = thrust * kf
     diag[1] = 1.0 if sat else 0.0
     diag[2] = fl0 | fl1 | fl2
+    # the normalised command of ffcommon.actuators.normalised_command, same operations
+    span = par[P_SPAN]
+    for i in range(4):
+        out[4 + i] = min(max((out_w[i] - wmin) / span, 0.0), 1.0)
 
 
-class SmcController:
+class SmcController(TrackingControllerBase):
     """The sliding-mode baseline (see the module docstring); same interface as :class:`onboard.indi.IndiController`.
 
     Parameters
@@ -185,53 +216,26 @@ class SmcController:
 
     def __init__(self, vehicle: VehicleParams, gains: SmcGains, control_rate_hz: float, *,
                  pose_latency_s: float = 0.0) -> None:
-        if not control_rate_hz > 0.0:
-            raise ControllerInputError("control_rate_hz", f"must be > 0, got {control_rate_hz}")
-        if not (0.0 <= pose_latency_s < 1.0):
-            raise ControllerInputError("pose_latency_s", f"must be in [0, 1) s, got {pose_latency_s}")
-        self.pose_latency_s = float(pose_latency_s)
-        self.vehicle = vehicle
-        self.gains = gains
-        self.control_rate_hz = float(control_rate_hz)
-        coeffs = butterworth_coefficients(gains.filter_cutoff_hz, control_rate_hz)
-        self._fa, self._fb, self._fc = coeffs.a, coeffs.b, coeffs.c
-        self._fstate = np.zeros((2, 10))
-        self._fy = np.zeros(10)
-        self._fdy = np.zeros(10)
-        self._u = np.zeros(10)
-        self._g1 = np.ascontiguousarray(allocation_matrix(vehicle))
-        self._g1inv = np.ascontiguousarray(np.linalg.inv(self._g1))
-        self._g2 = np.ascontiguousarray(yaw_inertia_matrix(vehicle))
-        self._inertia = np.ascontiguousarray(np.asarray(vehicle.inertia_kg_m2, dtype=float))
-        self._lam = np.ascontiguousarray(gains.surface, dtype=float)
-        self._eta = np.ascontiguousarray(gains.switching_gain, dtype=float)
-        self._kxi = np.ascontiguousarray(gains.k_xi, dtype=float)
-        self._kom = np.ascontiguousarray(gains.k_omega, dtype=float)
-        self._tmax = THRUST_HEADROOM * vehicle.max_total_thrust_n
-        self._tmin = max(MIN_THRUST_FRACTION * vehicle.max_total_thrust_n,
-                         4.0 * vehicle.thrust_coefficient * vehicle.rotor_speed_min_rad_s ** 2)
-        self._t_c = np.zeros(3)
-        self._j_c = np.zeros(3)
-        self._s = np.zeros(3)
-        self._out_w = np.zeros(4)
-        self._diag = np.zeros(3)
-        self._is_reset = False
+        super().__init__(vehicle, gains, control_rate_hz, pose_latency_s, 10, _N_DIAG)
+        self._vec = np.ascontiguousarray(np.stack([np.asarray(k, dtype=float) for k in (
+            gains.surface, gains.switching_gain, gains.k_xi, gains.k_omega, self._inertia)]))
+        self._lam, self._eta, self._kxi, self._kom = (self._vec[i] for i in range(4))
+        self._par = np.array(self._vehicle_params() + [float(gains.boundary_layer),
+                                                       float(gains.max_feedback_snap_m_s4),
+                                                       1.0 / self.control_rate_hz])
+        self._ext = np.zeros((3, 3))
+        self._t_c, self._j_c, self._s = self._ext[0], self._ext[1], self._ext[2]
 
     def reset(self, measurement: Measurement) -> None:
         """Initialise filters and the dynamic extension (t_c from the measured rotor thrust, j_c = 0)."""
-        rot = _quat_to_rot(_check_vector(measurement.quaternion, 4, "measurement.quaternion"))
-        acc = _check_vector(measurement.accel_frd, 3, "measurement.accel_frd")
-        rotor = _check_vector(measurement.rotor_speeds_rad_s, 4, "measurement.rotor_speeds_rad_s")
+        rot, a, gyro, rotor = self._reset_inputs(measurement)
         u = np.zeros(10)
-        u[0:3] = rot @ acc
-        u[2] += GRAVITY_M_S2
-        u[3:6] = _check_vector(measurement.gyro_frd, 3, "measurement.gyro_frd")
+        u[0:3] = a
+        u[3:6] = gyro
         u[6:10] = rotor
-        filter_reset(self._fstate, u, self._fa, self._fy, self._fdy)
         self._t_c[:] = -(self.vehicle.thrust_coefficient * float(rotor @ rotor) / self.vehicle.mass_kg) * rot[:, 2]
         self._j_c[:] = 0.0
-        self._out_w[:] = rotor
-        self._is_reset = True
+        self._finish_reset(u, rotor)
 
     def update(self, measurement: Measurement, reference: ReferenceSample) -> np.ndarray:
         """One control period: normalised motor commands u ∈ [0, 1]⁴.
@@ -244,19 +248,12 @@ class SmcController:
         if not self._is_reset:
             raise ControllerNotResetError(type(self).__name__)
         m = measurement
-        v = self.vehicle
-        _smc_kernel(np.ascontiguousarray(m.accel_frd, dtype=float), np.ascontiguousarray(m.gyro_frd, dtype=float),
-                    np.ascontiguousarray(m.position_ned, dtype=float), np.ascontiguousarray(m.velocity_ned, dtype=float),
-                    np.ascontiguousarray(m.quaternion, dtype=float),
-                    np.ascontiguousarray(m.rotor_speeds_rad_s, dtype=float),
-                    np.ascontiguousarray(reference.position, dtype=float),
-                    np.ascontiguousarray(reference.yaw, dtype=float), self._lam, self._eta,
-                    float(self.gains.boundary_layer), float(self.gains.max_feedback_snap_m_s4), self._kxi, self._kom, 1.0 / self.control_rate_hz,
-                    float(v.mass_kg), self._inertia, self._g1, self._g1inv, self._g2, float(v.motor_time_constant_s),
-                    float(v.rotor_speed_min_rad_s), float(v.rotor_speed_max_rad_s), float(v.thrust_coefficient),
-                    self._tmax, self._tmin, float(v.max_tilt_rad), self.pose_latency_s, self._fa, self._fb, self._fc, self._fstate,
-                    self._fy, self._fdy, self._u, self._t_c, self._j_c, self._s, self._out_w, self._diag)
-        return normalised_command(self._out_w, v)
+        c = np.ascontiguousarray
+        _smc_kernel(c(m.accel_frd, dtype=float), c(m.gyro_frd, dtype=float), c(m.position_ned, dtype=float),
+                    c(m.velocity_ned, dtype=float), c(m.quaternion, dtype=float), c(m.rotor_speeds_rad_s, dtype=float),
+                    c(reference.position, dtype=float), c(reference.yaw, dtype=float), self._vec, self._par,
+                    self._fcoef, self._alloc, self._filt, self._ext, self._out)
+        return self._cmd.copy()
 
     @property
     def diagnostics(self) -> SmcDiagnostics:
