@@ -91,9 +91,11 @@ def from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndar
 
 def to_euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
     """Aerospace Euler angles ``(roll, pitch, yaw)`` in radians."""
-    w, x, y, z = q
+    # Python floats for the arithmetic (cheaper than NumPy scalars, same IEEE results); the NumPy
+    # arctan2/arcsin are kept since their SIMD implementations do not round like the C library's
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
     roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    pitch = np.arcsin(min(max(2 * (w * y - z * x), -1.0), 1.0))
     yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return float(roll), float(pitch), float(yaw)
 

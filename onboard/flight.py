@@ -20,7 +20,6 @@ from ffcommon.actuators import normalised_command
 from ffcommon.measurement import Measurement
 from ffcommon.mission import Mission
 from ffcommon.polynomial import PiecewisePolynomial
-from ffcommon.quaternion import to_euler_zyx
 from ffcommon.reference import ReferenceSample
 from onboard.controllers import make_controller
 from onboard.health import HealthMonitor, HealthStatus
@@ -32,47 +31,45 @@ from onboard.smc import SmcController
 
 
 class AgentLog:
-    """Per-period record of the agent (for metrics and reports), kept in growing arrays."""
+    """Per-period record of the agent (for metrics and reports).
+
+    Each period appends the raw float64 bytes of its rows to lists (cheaper than writing into preallocated
+    arrays); :meth:`arrays` assembles them. ``capacity`` is kept for compatibility and is a hint only.
+    """
 
     def __init__(self, capacity: int = 4096) -> None:
-        self._n = 0
-        self._t = np.zeros(capacity)
-        self._phase = np.zeros(capacity, dtype=np.int8)
-        self._ref = np.zeros((capacity, 18))
-        self._est = np.full((capacity, 18), np.nan)
-        self._pos = np.zeros((capacity, 3))
-        self._converged = np.zeros(capacity, dtype=bool)
+        self._t: list[float] = []
+        self._phase: list[int] = []
+        self._ref: list[bytes] = []
+        self._est: list[bytes] = []
+        self._pos: list[bytes] = []
+        self._converged: list[bool] = []
+        self._nan_row = np.full(18, np.nan).tobytes()
 
     def __len__(self) -> int:
-        return self._n
+        return len(self._t)
 
     def record(self, t: float, phase: int, ref: ReferenceSample | None, est: ReferenceSample | None,
                position: np.ndarray, converged: bool) -> None:
         """Append one period."""
-        if self._n == len(self._t):
-            for name in ("_t", "_phase", "_ref", "_est", "_pos", "_converged"):
-                a = getattr(self, name)
-                grown = np.full((2 * a.shape[0],) + a.shape[1:], np.nan if name == "_est" else 0, dtype=a.dtype)
-                grown[: a.shape[0]] = a
-                setattr(self, name, grown)
-        k = self._n
-        self._t[k] = t
-        self._phase[k] = phase
-        if ref is not None:
-            self._ref[k] = ref.to_vector()
-        else:
-            self._ref[k] = np.nan
-        if est is not None:
-            self._est[k] = est.to_vector()
-        self._pos[k] = position
-        self._converged[k] = converged
-        self._n += 1
+        self._t.append(float(t))
+        self._phase.append(int(phase))
+        # ReferenceSample.to_vector's numbers: position rows 0..4, then yaw 0..2
+        self._ref.append(self._nan_row if ref is None else (np.asarray(ref.position, dtype=float).tobytes()
+                                                             + np.asarray(ref.yaw, dtype=float).tobytes()))
+        self._est.append(self._nan_row if est is None else (np.asarray(est.position, dtype=float).tobytes()
+                                                             + np.asarray(est.yaw, dtype=float).tobytes()))
+        self._pos.append(np.asarray(position, dtype=float).tobytes())
+        self._converged.append(bool(converged))
 
     def arrays(self) -> dict[str, np.ndarray]:
         """``time_s``, ``phase``, ``reference`` (n, 18), ``estimate`` (n, 18), ``position_ned``, ``converged``."""
-        n = self._n
-        return {"time_s": self._t[:n], "phase": self._phase[:n], "reference": self._ref[:n],
-                "estimate": self._est[:n], "position_ned": self._pos[:n], "converged": self._converged[:n]}
+        def rows(chunks: list[bytes], width: int) -> np.ndarray:
+            return np.frombuffer(b"".join(chunks), dtype=np.float64).reshape(len(chunks), width).copy()
+
+        return {"time_s": np.array(self._t, dtype=float), "phase": np.array(self._phase, dtype=np.int8),
+                "reference": rows(self._ref, 18), "estimate": rows(self._est, 18),
+                "position_ned": rows(self._pos, 3), "converged": np.array(self._converged, dtype=bool)}
 
     def save(self, path: Path) -> None:
         """Write :meth:`arrays` to ``path`` (``.npz``, compressed)."""
@@ -186,7 +183,7 @@ class FlightCore:
         phases = self.phases
         was_flying = phases.drive() == Drive.FLY
         phases.tick(now, meas.position_ned, gcs_alive=gcs_alive, observer_ok=self.health_status.converged,
-                    measured_yaw=to_euler_zyx(meas.quaternion)[2])
+                    measured_quaternion=meas.quaternion)
         events = tuple(phases.events)
         phases.events.clear()
         ref = phases.reference(now, self._last_ff)

@@ -17,8 +17,10 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
+from numba import njit
 
-from ffcommon.polynomial import PiecewisePolynomial
+from ffcommon.polynomial import PiecewisePolynomial, bernstein_to_monomial_matrix
+from ffcommon.quaternion import to_euler_zyx
 from ffcommon.reference import ReferenceSample
 from ffcommon.trajfile import TrajectoryFile
 
@@ -129,6 +131,77 @@ def sample_polynomial(poly: PiecewisePolynomial, t: float) -> ReferenceSample:
     return ReferenceSample(t, v[:, :3].copy(), v[:3, 3].copy())
 
 
+@njit(cache=True)
+def _sample_kernel(mono: np.ndarray, breaks: np.ndarray, durations: np.ndarray,
+                   t: float) -> tuple:  # pragma: no cover - compiled
+    """Position rows 0..4 (5, 3) and yaw rows 0..2 (3,) of a 4-axis monomial piecewise polynomial at ``t``.
+
+    The operations of :meth:`ffcommon.polynomial.PiecewisePolynomial.evaluate` (segment search, the Horner
+    recurrence, ``duration ** d``, the hold outside ``[start, end]``) in one compiled call, so the numbers
+    are identical.
+    """
+    n_seg, n_axes, n = mono.shape
+    out = np.zeros((5, n_axes))
+    if t <= breaks[0] or t >= breaks[n_seg]:
+        k = 0 if t <= breaks[0] else n_seg - 1
+        s = 0.0 if t <= breaks[0] else 1.0
+        for a in range(n_axes):
+            acc = 0.0
+            for j in range(n - 1, -1, -1):
+                acc = acc * s + 1.0 * mono[k, a, j]
+            out[0, a] = acc
+    else:
+        lo, hi = 0, n_seg + 1  # searchsorted(breaks, t, side="right")
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if t < breaks[mid]:
+                hi = mid
+            else:
+                lo = mid + 1
+        k = min(max(lo - 1, 0), n_seg - 1)
+        duration = durations[k]
+        s = (t - breaks[k]) / duration
+        for d in range(5):
+            scale = duration ** float(d)
+            for a in range(n_axes):
+                acc = 0.0
+                for j in range(n - 1, d - 1, -1):
+                    factor = 1.0
+                    for r in range(d):
+                        factor *= j - r
+                    acc = acc * s + factor * mono[k, a, j]
+                out[d, a] = acc / scale
+    pos = np.empty((5, 3))
+    yaw = np.empty(3)
+    for d in range(5):
+        for a in range(3):
+            pos[d, a] = out[d, a]
+    for d in range(3):
+        yaw[d] = out[d, 3]
+    return pos, yaw
+
+
+class _ProfileSampler:
+    """The arrays :func:`_sample_kernel` needs of one 4-axis profile, computed once per profile."""
+
+    def __init__(self, poly: PiecewisePolynomial) -> None:
+        self.poly = poly
+        coeffs = poly.coefficients
+        if poly.basis == "bernstein":
+            # as PiecewisePolynomial converts it, so the coefficients (and samples) are bit-identical
+            mono = np.einsum("ji,kai->kaj", bernstein_to_monomial_matrix(poly.order), coeffs)
+        else:
+            mono = coeffs.copy()
+        self.mono = np.ascontiguousarray(mono, dtype=float)
+        self.breaks = np.ascontiguousarray(poly.breaks_s, dtype=float)
+        self.durations = np.ascontiguousarray(poly.durations_s, dtype=float)
+
+    def sample(self, t: float) -> ReferenceSample:
+        """The reference sample at ``t`` (as :func:`sample_polynomial`)."""
+        pos, yaw = _sample_kernel(self.mono, self.breaks, self.durations, float(t))
+        return ReferenceSample(t, pos, yaw)
+
+
 class PhaseMachine:
     """Phases and failsafes of one agent.
 
@@ -166,6 +239,8 @@ class PhaseMachine:
         self._gcs_lost = False
         self.failsafe_reason = ""
         self.events: list[str] = []
+        self._sampler: _ProfileSampler | None = None  # of the last sampled profile
+        self._fence: tuple = (None, (), ())  # (settings, lower corner, upper corner) as floats
 
     # -- commands ------------------------------------------------------------
     def arm(self, now: float) -> CommandResult:
@@ -266,8 +341,12 @@ class PhaseMachine:
 
     # -- per period ------------------------------------------------------------
     def tick(self, now: float, measured_position: np.ndarray, *, gcs_alive: bool, observer_ok: bool,
-             measured_yaw: float = 0.0) -> None:
-        """Advance transitions and failsafes to time ``now``; new messages go to :attr:`events`."""
+             measured_yaw: float = 0.0, measured_quaternion: np.ndarray | None = None) -> None:
+        """Advance transitions and failsafes to time ``now``; new messages go to :attr:`events`.
+
+        The yaw a scheduled take-off holds is ``measured_yaw``, or, when ``measured_quaternion`` is given,
+        the yaw of that attitude (computed only in the period the take-off starts).
+        """
         pos = np.asarray(measured_position, dtype=float)
         if self._scheduled_takeoff is not None:
             t0, altitude = self._scheduled_takeoff
@@ -275,15 +354,17 @@ class PhaseMachine:
                 self.arm(now)  # rotors spin up to idle before the climb
             if now >= t0:
                 self._scheduled_takeoff = None
-                result = self.takeoff(now, pos, measured_yaw, altitude)
+                yaw = measured_yaw if measured_quaternion is None else to_euler_zyx(measured_quaternion)[2]
+                result = self.takeoff(now, pos, yaw, altitude)
                 if not result.accepted:
                     self.events.append(f"scheduled take-off failed: {result.reason}")
-        for phase, (t0, dur) in sorted(self._pending.items(), key=lambda kv: kv[1][0]):
-            if now >= t0:
-                del self._pending[phase]
-                self._begin(phase, t0, dur, now)
+        if self._pending:
+            for phase, (t0, dur) in sorted(self._pending.items(), key=lambda kv: kv[1][0]):
+                if now >= t0:
+                    del self._pending[phase]
+                    self._begin(phase, t0, dur, now)
         if self.phase == Phase.TAKEOFF and self._profile is not None and now >= self._profile.end_time_s:
-            self._hold = sample_polynomial(self._profile, now)
+            self._hold = self._sample(now)
             self._hold = ReferenceSample.hover(now, self._hold.position[0], float(self._hold.yaw[0]))
             self._profile = None
             self._enter(Phase.HOVER, now)
@@ -309,7 +390,7 @@ class PhaseMachine:
             self._land_at_s = None
             self.land(now, "failsafe: hold time over, landing")
             return
-        if flying and (np.any(pos < np.asarray(fs.geofence_min_m)) or np.any(pos > np.asarray(fs.geofence_max_m))):
+        if flying and self._outside_fence(fs, pos):
             self._act(fs.geofence_action, now, f"failsafe: geofence breach at {np.round(pos, 2).tolist()}")
             return
         if not gcs_alive and flying and not self._gcs_lost:
@@ -320,6 +401,19 @@ class PhaseMachine:
             self.events.append("GCS link back")
         if self.phase == Phase.MISSION and not self.is_leader and not observer_ok:
             self._act(fs.observer_loss_action, now, "failsafe: observer not converged / neighbours lost")
+
+    def _outside_fence(self, fs: FailsafeSettings, pos: np.ndarray) -> bool:
+        """Whether ``pos`` is below the lower or above the upper geofence corner on any axis."""
+        cached, lo, hi = self._fence
+        if cached is not fs:
+            # the corners as floats, per settings object (the agent replaces the settings on parameter changes)
+            lo = tuple(float(v) for v in np.asarray(fs.geofence_min_m, dtype=float))
+            hi = tuple(float(v) for v in np.asarray(fs.geofence_max_m, dtype=float))
+            self._fence = (fs, lo, hi)
+        if pos.shape != (3,):
+            return bool(np.any(pos < np.asarray(lo)) or np.any(pos > np.asarray(hi)))
+        x, y, z = pos.tolist()
+        return x < lo[0] or y < lo[1] or z < lo[2] or x > hi[0] or y > hi[1] or z > hi[2]
 
     def _act(self, action: FailsafeAction, now: float, reason: str) -> None:
         self.failsafe_reason = reason
@@ -387,17 +481,29 @@ class PhaseMachine:
             return None
         if self.follows_observer:
             if leader_estimate is not None:
-                ref = leader_estimate.offset(self.formation_offset[:3], float(self.formation_offset[3]))
-                self._last_ref = ReferenceSample(now, ref.position, ref.yaw)
+                # ReferenceSample.offset with the time stamp ``now``, without the intermediate sample
+                off = self.formation_offset
+                p = np.array(leader_estimate.position, dtype=float)
+                p[0] = p[0] + off[:3]
+                y = np.array(leader_estimate.yaw, dtype=float)
+                y[0] = y[0] + float(off[3])
+                self._last_ref = ReferenceSample(now, p, y)
             elif self._last_ref is None:
                 self._last_ref = ReferenceSample.hover(now, np.zeros(3))
             return self._last_ref
         self._last_ref = self._current_reference(now)
         return self._last_ref
 
+    def _sample(self, now: float) -> ReferenceSample:
+        """The current profile at ``now`` (as :func:`sample_polynomial`), through a sampler kept per profile."""
+        sampler = self._sampler
+        if sampler is None or sampler.poly is not self._profile:
+            sampler = self._sampler = _ProfileSampler(self._profile)
+        return sampler.sample(now)
+
     def _current_reference(self, now: float) -> ReferenceSample:
         if self._profile is not None and self.phase in (Phase.TAKEOFF, Phase.FORMATION, Phase.MISSION, Phase.LANDING):
-            return sample_polynomial(self._profile, now)
+            return self._sample(now)
         if self._hold is not None and self.phase in (Phase.HOVER, Phase.HOVER_TARGET):
             return ReferenceSample(now, self._hold.position, self._hold.yaw)
         if self._last_ref is not None:

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from ffcommon.polynomial import PiecewisePolynomial
+from ffcommon.quaternion import from_euler_zyx, to_euler_zyx
 from ffcommon.reference import ReferenceSample
 from ffcommon.trajfile import TrajectoryFile
-from onboard.phases import Drive, FailsafeAction, FailsafeSettings, Phase, PhaseMachine, rest_to_rest
+from onboard.phases import (Drive, FailsafeAction, FailsafeSettings, Phase, PhaseMachine, _ProfileSampler,
+                            rest_to_rest, sample_polynomial)
 
 
 def _traj(vid: int, phase: str, p0: np.ndarray, p1: np.ndarray, duration: float) -> TrajectoryFile:
@@ -139,3 +141,25 @@ def test_scheduled_takeoff_then_phases_from_the_ground() -> None:
     assert m.phase == Phase.HOVER
     m.tick(6.0, np.array([0.0, 0.0, -4.0]), gcs_alive=True, observer_ok=True)
     assert m.phase == Phase.FORMATION
+
+
+@pytest.mark.parametrize("basis", ["bernstein", "monomial"])
+def test_profile_sampler_is_bit_identical_to_sample_polynomial(basis: str) -> None:
+    """The per-period sampler evaluates exactly like PiecewisePolynomial.evaluate, inside, on and outside."""
+    rng = np.random.default_rng(3)
+    poly = PiecewisePolynomial(2.5, rng.uniform(0.3, 2.0, 4), rng.standard_normal((4, 4, 10)), basis)
+    sampler = _ProfileSampler(poly)
+    times = np.concatenate((rng.uniform(1.0, poly.end_time_s + 1.0, 300), poly.breaks_s, [poly.end_time_s + 5.0]))
+    for t in times:
+        a, b = sample_polynomial(poly, float(t)), sampler.sample(float(t))
+        assert a.time_s == b.time_s
+        assert np.array_equal(a.position, b.position) and np.array_equal(a.yaw, b.yaw)
+
+
+def test_scheduled_takeoff_yaw_from_quaternion() -> None:
+    m = PhaseMachine(1, True, np.zeros(4), 2.0)
+    m.schedule_takeoff(0.0, 1.0, 2.0)
+    q = from_euler_zyx(0.0, 0.0, 0.7)
+    m.tick(1.0, np.zeros(3), gcs_alive=True, observer_ok=True, measured_quaternion=q)
+    assert m.phase == Phase.TAKEOFF
+    assert m.reference(1.0).yaw[0] == to_euler_zyx(q)[2]
