@@ -40,7 +40,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 from ffcommon.frames import GRAVITY_M_S2
 from ffcommon.quaternion import from_rotation_matrix, to_rotation_matrix
@@ -79,6 +81,49 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
 @njit(cache=True)
 def _norm(a: np.ndarray) -> float:
     return np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
+    """``a * b + c`` with one rounding (LLVM's fma)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+# 3×3 products without a BLAS call each (the kernels do several per period). The operations are those
+# of the BLAS kernels the ``@`` operator reached (OpenBLAS dgemv/dgemm), so the results are the same bits.
+@njit(cache=True)
+def _mv3(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``a @ x`` for a 3×3 ``a``."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = _fma(a[i, 2], x[2], _fma(a[i, 0], x[0], a[i, 1] * x[1]))
+    return out
+
+
+@njit(cache=True)
+def _mv3t(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``a.T @ x`` for a 3×3 ``a``."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = _fma(a[2, i], x[2], _fma(a[1, i], x[1], a[0, i] * x[0]))
+    return out
+
+
+@njit(cache=True)
+def _mm3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` for 3×3 matrices."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = _fma(a[i, 2], b[2, j], _fma(a[i, 1], b[1, j], a[i, 0] * b[0, j]))
+    return out
 
 
 @njit(cache=True)
@@ -208,7 +253,7 @@ def accelerations_from_snap(rotation: np.ndarray, tau: float, tau_dot: float, om
         # Ω × (Ω × e_y) = Ω Ω_y − e_y |Ω|², in the body frame, then to NED
         w2 = wx * wx + wy * wy + wz * wz
         v = np.array([wx * wy, wy * wy - w2, wz * wy])
-        rv = rotation @ v
+        rv = _mv3(rotation, v)
         dby = -wz * bx + wx * bz
         rdd = yaw_acc * rp - yaw_rate * yaw_rate * r
         num = domega[0] * _dot(bz, r) + _dot(rv, r) + 2.0 * yaw_rate * _dot(dby, rp) + _dot(by, rdd)

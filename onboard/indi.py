@@ -51,7 +51,8 @@ from onboard.controller_base import (MIN_THRUST_FRACTION, N_VEHICLE_PARAMS, OUT_
                                      TrackingControllerBase, _quat_to_rot)
 from onboard.errors import ControllerNotResetError
 from onboard.filters import filter_step
-from onboard.flatness import _cross, _dot, _norm, accelerations_from_snap, attitude_from_thrust_yaw, rates_from_jerk
+from onboard.flatness import (_cross, _dot, _mm3, _mv3, _mv3t, _norm, accelerations_from_snap, attitude_from_thrust_yaw,
+                              rates_from_jerk)
 
 NEWTON_ITERATIONS: int = 5
 """Newton iterations of the motor-model inversion from the measured rotor speeds (quadratic convergence)."""
@@ -125,10 +126,10 @@ def predict_pose(rotation: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc_frd
     ang = np.sqrt(wx * wx + wy * wy + wz * wz)
     if ang > 1e-12:
         dr = _rodrigues(np.array([wx / ang, wy / ang, wz / ang]), np.sin(ang), np.cos(ang))
-        rot = rotation @ dr
+        rot = _mm3(rotation, dr)
     else:
         rot = rotation.copy()
-    a = rotation @ acc_frd
+    a = _mv3(rotation, acc_frd)
     a[2] += GRAVITY_M_S2
     p = np.empty(3)
     v = np.empty(3)
@@ -166,7 +167,7 @@ def attitude_error(rotation: np.ndarray, bz_c: np.ndarray, bx_d: np.ndarray) -> 
         ax = ax / s
         theta = np.arctan2(s, c)
         rt = _rodrigues(ax, s, c)
-        body_axis = rotation.T @ ax
+        body_axis = _mv3t(rotation, ax)
         xi[0] = theta * body_axis[0]
         xi[1] = theta * body_axis[1]
         xi[2] = theta * body_axis[2]
@@ -176,7 +177,7 @@ def attitude_error(rotation: np.ndarray, bz_c: np.ndarray, bx_d: np.ndarray) -> 
         xi[0] = np.pi
     else:
         rt = np.eye(3)
-    bx_t = rt @ rotation[:, 0].copy()
+    bx_t = _mv3(rt, rotation[:, 0].copy())
     xi[2] += np.arctan2(_dot(_cross(bx_t, bx_d), bz_c), _dot(bx_t, bx_d))
     return xi, rt
 
@@ -209,6 +210,18 @@ def _solve4(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _mv4(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out = a @ x`` for a (n, 4) matrix, summed ``(a0 x0 + a2 x2) + (a1 x1 + a3 x3)``.
+
+    That is the order of the BLAS gemv the ``@`` operator called, so the results are the same bits;
+    the loop saves the BLAS call and the temporaries (Newton below runs up to 77 of these per period).
+    """
+    for i in range(a.shape[0]):
+        out[i] = (a[i, 0] * x[0] + a[i, 2] * x[2]) + (a[i, 1] * x[1] + a[i, 3] * x[3])
+    return out
+
+
+@njit(cache=True)
 def invert_motor_model(nu: np.ndarray, omega_now: np.ndarray, g1: np.ndarray, g2: np.ndarray,
                        tau_m: float) -> np.ndarray:
     """Newton solution ω of ``G1 ω² + G2 (ω − ω_now)/τ_m = ν`` (no limits).
@@ -216,19 +229,44 @@ def invert_motor_model(nu: np.ndarray, omega_now: np.ndarray, g1: np.ndarray, g2
     Started from ``omega_now`` or from the G1-only solution, whichever has
     the smaller residual.
     """
+    sq = np.empty(4)
+    dw = np.empty(4)
+    t1 = np.empty(4)
+    t2 = np.empty(4)
+    f = np.empty(4)
     w = omega_now.copy()
-    f = g1 @ (w * w) - nu
+    for i in range(4):
+        sq[i] = w[i] * w[i]
+    _mv4(g1, sq, t1)
+    r0 = 0.0
+    for i in range(4):
+        r0 += abs(t1[i] - nu[i])
     w1 = np.sqrt(np.maximum(np.linalg.solve(g1, nu), 1.0))
-    f1 = g1 @ (w1 * w1) + g2 @ (w1 - omega_now) / tau_m - nu
-    if np.abs(f1).sum() < np.abs(f).sum():
+    for i in range(4):
+        sq[i] = w1[i] * w1[i]
+        dw[i] = w1[i] - omega_now[i]
+    _mv4(g1, sq, t1)
+    _mv4(g2, dw, t2)
+    r1 = 0.0
+    for i in range(4):
+        r1 += abs(t1[i] + t2[i] / tau_m - nu[i])
+    if r1 < r0:
         w = w1
     jac = np.empty((4, 4))
     for _ in range(NEWTON_ITERATIONS):
-        f = g1 @ (w * w) + g2 @ (w - omega_now) / tau_m - nu
+        for i in range(4):
+            sq[i] = w[i] * w[i]
+            dw[i] = w[i] - omega_now[i]
+        _mv4(g1, sq, t1)
+        _mv4(g2, dw, t2)
+        for i in range(4):
+            f[i] = t1[i] + t2[i] / tau_m - nu[i]
         for r in range(4):
             for c in range(4):
                 jac[r, c] = 2.0 * g1[r, c] * w[c] + g2[r, c] / tau_m
-        w = w - _solve4(jac, f)
+        step = _solve4(jac, f)
+        for i in range(4):
+            w[i] = w[i] - step[i]
     return w
 
 
@@ -285,7 +323,7 @@ def allocate(nu: np.ndarray, omega_now: np.ndarray, g1: np.ndarray, g1inv: np.nd
     # scale the roll/pitch spread about it until every rotor fits
     lo = wmin * wmin
     hi = wmax * wmax
-    w2 = g1inv @ trial
+    w2 = _mv4(g1inv, trial, np.empty(4))
     mean = 0.25 * (w2[0] + w2[1] + w2[2] + w2[3])
     mean = min(max(mean, lo), hi)
     k = 1.0
@@ -334,7 +372,7 @@ def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np
     if latency > 0.0:
         rot, pos, vel = predict_pose(rot, pos, vel, acc_frd, gyro, latency)
     bz = rot[:, 2].copy()
-    sf = rot @ acc_frd
+    sf = _mv3(rot, acc_frd)
     t_meas = 0.0
     for i in range(4):
         t_meas += rotor[i] * rotor[i]
@@ -401,7 +439,7 @@ def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np
 
     # angular INDI
     w2f = w_f * w_f
-    mu_f = g1[0:3] @ w2f + g2[0:3] @ dw_f
+    mu_f = _mv4(g1[0:3], w2f, np.empty(3)) + _mv4(g2[0:3], dw_f, np.empty(3))
     nu = np.empty(4)
     for i in range(3):
         dom_c = kxi[i] * xi[i] + kom[i] * (om_ref[i] - om_f[i]) + dom_ref[i]

@@ -47,7 +47,7 @@ from onboard.controller_base import (N_VEHICLE_PARAMS, OUT_DIAG, P_KF, P_LATENCY
                                      P_TMAX, P_TMIN, P_WMAX, P_WMIN, TrackingControllerBase, _quat_to_rot)
 from onboard.errors import ControllerNotResetError
 from onboard.filters import filter_step
-from onboard.flatness import _norm, accelerations_from_snap, attitude_from_thrust_yaw, rates_from_jerk
+from onboard.flatness import _mv3, _norm, accelerations_from_snap, attitude_from_thrust_yaw, rates_from_jerk
 from onboard.indi import allocate, attitude_error, predict_pose
 
 JERK_COMMAND_LIMIT_M_S3: float = 80.0
@@ -114,7 +114,7 @@ def _smc_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np.
     rot = _quat_to_rot(quat)
     if latency > 0.0:
         rot, pos, vel = predict_pose(rot, pos, vel, acc_frd, gyro, latency)
-    sf = rot @ acc_frd
+    sf = _mv3(rot, acc_frd)
     for i in range(3):
         u[i] = sf[i]
         u[3 + i] = gyro[i]
@@ -135,7 +135,7 @@ def _smc_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np.
     tau *= -kf / mass
     dtau *= -kf / mass
     wxe = np.array([om[1], -om[0], 0.0])
-    jerk = dtau * rot[:, 2] + tau * (rot @ wxe)
+    jerk = dtau * rot[:, 2] + tau * _mv3(rot, wxe)
 
     snap_c = np.empty(3)
     for i in range(3):
