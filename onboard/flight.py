@@ -27,6 +27,7 @@ from onboard.indi import IndiController
 from onboard.observer import LeaderObserver
 from onboard.observer import warm_up as observer_warm_up
 from onboard.phases import Drive, FailsafeSettings, Phase, PhaseMachine
+from onboard.phases import warm_up as phases_warm_up
 from onboard.smc import SmcController
 
 
@@ -140,7 +141,7 @@ class FlightCore:
 
         Compiling mid-flight would stall the first control period by seconds and,
         in lockstep, get the vehicle declared lost. The controller is rebuilt after;
-        the observer's and the trajectory evaluation's kernels are loaded too.
+        the observer's, the phase machine's and the trajectory evaluation's kernels are loaded too.
         """
         v = self.mission.vehicle
         hover = Measurement(time_s=0.0, accel_frd=np.array([0.0, 0.0, -9.80665]), gyro_frd=np.zeros(3),
@@ -151,6 +152,7 @@ class FlightCore:
         self.controller.update(hover, ReferenceSample.hover(0.0, hover.position_ned))
         self.controller = make_controller(self.mission, self._controller_kind)
         observer_warm_up()
+        phases_warm_up()
         PiecewisePolynomial(0.0, np.ones(1), np.zeros((1, 4, 2)), "monomial").evaluate(0.5, 4)
 
     def step(self, meas: Measurement, neighbours: Mapping[int, ReferenceSample] | None,
@@ -184,8 +186,10 @@ class FlightCore:
         was_flying = phases.drive() == Drive.FLY
         phases.tick(now, meas.position_ned, gcs_alive=gcs_alive, observer_ok=self.health_status.converged,
                     measured_quaternion=meas.quaternion)
-        events = tuple(phases.events)
-        phases.events.clear()
+        events: tuple[str, ...] = ()
+        if phases.events:
+            events = tuple(phases.events)
+            phases.events.clear()
         ref = phases.reference(now, self._last_ff)
         drive = phases.drive()
         if drive == Drive.FLY and ref is not None:

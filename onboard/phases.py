@@ -107,6 +107,9 @@ class CommandResult:
 ARM_LEAD_S = 0.5
 """A scheduled take-off arms this long (s) before the climb, so the rotors idle first."""
 
+_GROUND_DRIVE = {Phase.IDLE: Drive.OFF, Phase.ARMED: Drive.IDLE}
+"""Drive of the phases on the ground; every other phase flies."""
+
 _AIRBORNE = (Phase.TAKEOFF, Phase.HOVER, Phase.FORMATION, Phase.MISSION, Phase.HOVER_TARGET, Phase.LANDING)
 
 
@@ -179,6 +182,11 @@ def _sample_kernel(mono: np.ndarray, breaks: np.ndarray, durations: np.ndarray,
     for d in range(3):
         yaw[d] = out[d, 3]
     return pos, yaw
+
+
+def warm_up() -> None:
+    """Load (or compile) the per-period sampling kernel, so the first flown period does not compile it."""
+    _ProfileSampler(rest_to_rest(0.0, 1.0, np.zeros(3), np.ones(3), 0.0, 0.0)).sample(0.5)
 
 
 class _ProfileSampler:
@@ -464,11 +472,7 @@ class PhaseMachine:
 
     def drive(self) -> Drive:
         """What the controller must do."""
-        if self.phase == Phase.IDLE:
-            return Drive.OFF
-        if self.phase == Phase.ARMED:
-            return Drive.IDLE
-        return Drive.FLY
+        return _GROUND_DRIVE.get(self.phase, Drive.FLY)
 
     def reference(self, now: float, leader_estimate: ReferenceSample | None = None) -> ReferenceSample | None:
         """The reference to track at ``now`` (None when not flying).

@@ -125,3 +125,18 @@ def test_inverted_attitude_recovers_yaw_plus_pi_convention() -> None:
                         s.tau_ddot, s.body_rates, s.body_accelerations)
     back = state_from_flat(flat_from_state(flipped))
     assert _max_state_diff(flipped, back) < 1e-9
+
+
+def test_small_products_match_matmul() -> None:
+    """The loop products of the kernels compute a @ x, a.T @ x, a @ b (3×3) and (n, 4) @ x."""
+    from onboard.flatness import _mm3, _mv3, _mv3t
+    from onboard.indi import _mv4
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        a, b, x = rng.standard_normal((3, 3)), rng.standard_normal((3, 3)), rng.standard_normal(3)
+        g, y = rng.standard_normal((4, 4)), rng.standard_normal(4)
+        np.testing.assert_allclose(_mv3(a, x), a @ x, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(_mv3t(a, x), a.T @ x, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(_mm3(a, b), a @ b, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(_mv4(g, y, np.empty(4)), g @ y, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(_mv4(g[0:3], y, np.empty(3)), g[0:3] @ y, rtol=1e-13, atol=1e-14)
