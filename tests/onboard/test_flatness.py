@@ -9,8 +9,10 @@ from ffcommon.frames import GRAVITY_M_S2
 from ffcommon.polynomial import PiecewisePolynomial
 from ffcommon.quaternion import from_euler_zyx, to_rotation_matrix
 from ffcommon.reference import ReferenceSample
+from onboard.flatness import _mm3, _mv3, _mv3t
 from onboard.flatness import (FLAG_FREE_FALL, FLAG_YAW_UNDEFINED, FlatState, feedforward_rates, flat_from_state,
                               state_from_flat)
+from onboard.indi import _mv4
 from onboard.trajectories import PolynomialReference
 
 
@@ -129,8 +131,6 @@ def test_inverted_attitude_recovers_yaw_plus_pi_convention() -> None:
 
 def test_small_products_match_matmul() -> None:
     """The loop products of the kernels compute a @ x, a.T @ x, a @ b (3×3) and (n, 4) @ x."""
-    from onboard.flatness import _mm3, _mv3, _mv3t
-    from onboard.indi import _mv4
     rng = np.random.default_rng(7)
     for _ in range(50):
         a, b, x = rng.standard_normal((3, 3)), rng.standard_normal((3, 3)), rng.standard_normal(3)
