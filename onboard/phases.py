@@ -111,6 +111,11 @@ _GROUND_DRIVE = {Phase.IDLE: Drive.OFF, Phase.ARMED: Drive.IDLE}
 """Drive of the phases on the ground; every other phase flies."""
 
 _AIRBORNE = (Phase.TAKEOFF, Phase.HOVER, Phase.FORMATION, Phase.MISSION, Phase.HOVER_TARGET, Phase.LANDING)
+_ON_GROUND = (Phase.IDLE, Phase.ARMED)
+_PROFILE_PHASES = (Phase.TAKEOFF, Phase.FORMATION, Phase.MISSION, Phase.LANDING)
+"""Phases whose reference is the current profile."""
+_HOLD_PHASES = (Phase.HOVER, Phase.HOVER_TARGET)
+"""Phases whose reference is the hold point."""
 
 
 def rest_to_rest(start_time_s: float, duration_s: float, p0: np.ndarray, p1: np.ndarray,
@@ -480,10 +485,11 @@ class PhaseMachine:
         A follower in the mission phase tracks ``leader_estimate`` + δσ; if
         no estimate is given it holds its last reference.
         """
-        if self.phase in (Phase.IDLE, Phase.ARMED):
+        phase = self.phase
+        if phase in _ON_GROUND:
             self._last_ref = None
             return None
-        if self.follows_observer:
+        if phase == Phase.MISSION and not self.is_leader:  # follows_observer
             if leader_estimate is not None:
                 # ReferenceSample.offset with the time stamp ``now``, without the intermediate sample
                 off = self.formation_offset
@@ -506,9 +512,9 @@ class PhaseMachine:
         return sampler.sample(now)
 
     def _current_reference(self, now: float) -> ReferenceSample:
-        if self._profile is not None and self.phase in (Phase.TAKEOFF, Phase.FORMATION, Phase.MISSION, Phase.LANDING):
+        if self._profile is not None and self.phase in _PROFILE_PHASES:
             return self._sample(now)
-        if self._hold is not None and self.phase in (Phase.HOVER, Phase.HOVER_TARGET):
+        if self._hold is not None and self.phase in _HOLD_PHASES:
             return ReferenceSample(now, self._hold.position, self._hold.yaw)
         if self._last_ref is not None:
             return ReferenceSample.hover(now, self._last_ref.position[0], float(self._last_ref.yaw[0]))
