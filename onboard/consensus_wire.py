@@ -44,6 +44,8 @@ WIRE_VERSION: int = 1
 HEADER = struct.Struct("<BBHIdqHH")
 SAMPLE_BODY = struct.Struct(f"<{N_VALUES}d")
 HEALTH_BODY = struct.Struct("<3d")
+_SAMPLE = struct.Struct(f"<BBHIdqHH{N_VALUES}d")
+"""Header and body of a ``ref``/``est`` payload in one struct (one call per payload each way)."""
 SAMPLE_SIZE: int = HEADER.size + SAMPLE_BODY.size
 """Bytes in a ``ref``/``est`` payload (172)."""
 HEALTH_SIZE: int = HEADER.size + HEALTH_BODY.size
@@ -58,6 +60,9 @@ class Kind(IntEnum):
     REF = 1
     EST = 2
     HEALTH = 3
+
+
+_KIND_OF = {int(k): k for k in Kind}
 
 
 @dataclass(frozen=True)
@@ -127,9 +132,10 @@ def encode_sample(kind: Kind, sender: int, sequence: int, sample: ReferenceSampl
     """Pack a ``ref``/``est`` payload (172 bytes)."""
     if kind not in (Kind.REF, Kind.EST):
         raise ValueError(f"encode_sample carries ref or est, not {kind!r}")
-    head = HEADER.pack(WIRE_VERSION, int(kind), sender, sequence & 0xFFFFFFFF, float(sample.time_s),
-                       int(sent_unix_ns), flags, 0)
-    return head + SAMPLE_BODY.pack(*sample.to_vector())
+    position = np.asarray(sample.position, dtype=float).reshape(15).tolist()
+    yaw = np.asarray(sample.yaw, dtype=float).reshape(3).tolist()
+    return _SAMPLE.pack(WIRE_VERSION, int(kind), sender, sequence & 0xFFFFFFFF, float(sample.time_s),
+                        int(sent_unix_ns), flags, 0, *position, *yaw)
 
 
 def encode_health(sender: int, sequence: int, time_s: float, sent_unix_ns: int, converged: bool,
@@ -186,12 +192,39 @@ def decode_sample(payload: bytes, expected_sender: int, now_s: float, max_age_s:
     WireError
         ``size``, ``version``, ``kind``, ``sender``, ``nan``, ``stale`` or ``future``.
     """
-    k, sender, seq, time_s, sent_ns, flags = _header(bytes(payload), SAMPLE_SIZE, kind, expected_sender,
-                                                     now_s, max_age_s)
-    values = np.frombuffer(payload, dtype="<f8", count=N_VALUES, offset=HEADER.size).astype(float)
-    if not np.all(np.isfinite(values)):
-        raise WireError("nan", f"{int(np.sum(~np.isfinite(values)))} of {N_VALUES} values are not finite")
-    return SampleMessage(k, sender, seq, ReferenceSample.from_vector(time_s, values), sent_ns, flags)
+    payload = bytes(payload)
+    if len(payload) != SAMPLE_SIZE:
+        raise WireError("size", f"{len(payload)} bytes, expected {SAMPLE_SIZE}")
+    fields = _SAMPLE.unpack(payload)
+    version, k, sender, seq, time_s, sent_ns, flags = fields[:7]
+    # the header checks of _header, in its order, without building the header twice
+    if version != WIRE_VERSION:
+        raise WireError("version", f"version {version}, expected {WIRE_VERSION}")
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    if k not in kinds:  # an IntEnum compares equal to its int
+        raise WireError("kind", f"kind {k}, expected {[int(x) for x in kinds]}")
+    if sender != expected_sender:
+        raise WireError("sender", f"sender {sender} on the key of agent {expected_sender}")
+    if not math.isfinite(time_s):
+        raise WireError("nan", "timestamp is not finite")
+    if now_s - time_s > max_age_s:
+        raise WireError("stale", f"sample of t={time_s:.4f} s is {now_s - time_s:.4f} s old (> {max_age_s} s)")
+    if time_s - now_s > max_age_s:
+        raise WireError("future", f"sample of t={time_s:.4f} s is {time_s - now_s:.4f} s ahead of the receiver")
+    numbers = fields[8:]
+    try:
+        total = math.fsum(numbers)  # inf or nan exactly when one of the numbers is
+    except OverflowError:  # finite numbers whose partial sums overflow: all finite
+        total = 0.0
+    except ValueError:  # inf and -inf among them
+        total = math.nan
+    if not math.isfinite(total):
+        bad = sum(1 for x in numbers if not math.isfinite(x))
+        raise WireError("nan", f"{bad} of {N_VALUES} values are not finite")
+    values = np.array(numbers)
+    # position and yaw are views of one fresh array that nothing else holds
+    return SampleMessage(_KIND_OF[k], sender, seq, ReferenceSample(time_s, values[:15].reshape(5, 3), values[15:]),
+                         sent_ns, flags)
 
 
 def decode_health(payload: bytes, expected_sender: int, now_s: float, max_age_s: float) -> HealthMessage:

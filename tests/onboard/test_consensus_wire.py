@@ -49,6 +49,7 @@ def test_round_trip():
     (lambda b: b[:28] + struct.pack("<d", float("nan")) + b[36:], "nan"),
     (lambda b: b[:100] + struct.pack("<d", float("inf")) + b[108:], "nan"),
     (lambda b: b[:8] + struct.pack("<d", float("nan")) + b[16:], "nan"),
+    (lambda b: b[:28] + struct.pack("<2d", float("inf"), float("-inf")) + b[44:], "nan"),
     (lambda b: b[:8] + struct.pack("<d", 9.5) + b[16:], "stale"),
     (lambda b: b[:8] + struct.pack("<d", 10.5) + b[16:], "future"),
 ])
@@ -58,6 +59,15 @@ def test_rejections(mutate, reason):
     with pytest.raises(WireError) as info:
         decode_sample(mutate(good), 4, 10.0, 0.1)
     assert info.value.reason == reason
+
+
+def test_huge_finite_values_are_not_taken_for_infinities():
+    values = np.full(18, 1e308)
+    values[1::2] = -1e308
+    raw = encode_sample(Kind.EST, 4, 1, ReferenceSample.from_vector(10.0, values), 0)
+    got = decode_sample(raw, 4, 10.0, 0.1)
+    np.testing.assert_array_equal(got.sample.to_vector(), values)
+    assert got.sample.position.shape == (5, 3) and got.sample.yaw.shape == (3,)
 
 
 def test_kind_filter_and_health_checks():
