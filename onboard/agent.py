@@ -300,35 +300,42 @@ class Agent:
         last_rx = time.monotonic()
         first_try = last_rx
         hello_due = 0.0
-        fds = [self._hil.fileno(), self.server.fileno()]
+        hil_fd, gcs_fd = self._hil.fileno(), self.server.fileno()
+        poller = select.poll()
+        poller.register(hil_fd, select.POLLIN)
+        poller.register(gcs_fd, select.POLLIN)
+        recv, sendto, decode, encode = self._hil.recv, self._hil.sendto, self._decoder.decode, self._actuators.encode
+        sim_addr = self._sim_addr
+        monotonic = time.monotonic
         while not self.stopping:
-            now_wall = time.monotonic()
-            if not started and now_wall >= hello_due:
-                hello_due = now_wall + 0.1
-                if self._consensus_ready(now_wall - first_try):
-                    self._hil.sendto(self._actuators.encode(0, (0.0, 0.0, 0.0, 0.0), False), self._sim_addr)
-            timeout = 0.2
-            ready, _, _ = select.select(fds, [], [], timeout)
-            if self.server.fileno() in ready:
-                self.server.poll()
-            if self._hil.fileno() in ready:
+            if not started:
+                now_wall = monotonic()
+                if now_wall >= hello_due:
+                    hello_due = now_wall + 0.1
+                    if self._consensus_ready(now_wall - first_try):
+                        sendto(encode(0, (0.0, 0.0, 0.0, 0.0), False), sim_addr)
+            hil_ready = False
+            for fd, _ in poller.poll(200):
+                if fd == gcs_fd:
+                    self.server.poll()
+                else:
+                    hil_ready = True
+            if hil_ready:
                 newest: Measurement | None = None
                 while True:  # in real-time mode frames may queue up: fly on the newest only
                     try:
-                        data = self._hil.recv(65535)
+                        data = recv(65535)
                     except BlockingIOError:
                         break
-                    meas = self._decoder.decode(data)
+                    meas = decode(data)
                     if meas is not None and (newest is None or meas.time_s > newest.time_s):
                         newest = meas
                 if newest is not None:
                     started = True
-                    last_rx = time.monotonic()
                     u, armed = self.step(newest)
-                    time_us = int(round(newest.time_s * 1e6))
-                    self._hil.sendto(self._actuators.encode(time_us, u, armed), self._sim_addr)
-                    last_rx = time.monotonic()
-            elapsed = time.monotonic() - (last_rx if started else first_try)
+                    sendto(encode(int(round(newest.time_s * 1e6)), u, armed), sim_addr)
+                    last_rx = monotonic()
+            elapsed = monotonic() - (last_rx if started else first_try)
             if started and elapsed > opts.sim_timeout_s:
                 print(f"agent {self.vehicle_id}: simulator link lost ({elapsed:.1f} s without sensor frames); exiting",
                       flush=True)
