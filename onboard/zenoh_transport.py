@@ -36,7 +36,7 @@ Clock = Callable[[], float]
 """Receiver's vehicle time (s)."""
 _FIRST_PAUSE_S = 20e-6
 """First sleep of a reader waiting for a neighbour's sample (s); doubles up to ``_MAX_PAUSE_S``."""
-_MAX_PAUSE_S = 1e-3
+_MAX_PAUSE_S = 250e-6
 
 
 @dataclass
@@ -306,7 +306,8 @@ class ConsensusTransport:
                     if remaining <= 0.0:
                         break
                     # the sample is on its way (lockstep: put before the sender answered the simulator):
-                    # let zenoh's threads run, then look again, backing off to a millisecond
+                    # let zenoh's threads run, then look again, backing off to a quarter millisecond (a reader
+                    # that oversleeps holds up the whole lockstep team; one that polls often burns CPU)
                     self._lock.release()
                     try:
                         time.sleep(min(pause, remaining))
