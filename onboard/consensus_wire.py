@@ -149,15 +149,13 @@ def encode_health(sender: int, sequence: int, time_s: float, sent_unix_ns: int, 
     return head + HEALTH_BODY.pack(dis, age, float(live_neighbours))
 
 
-def _header(payload: bytes, size: int, kind: Kind | tuple[Kind, ...], expected_sender: int,
-            now_s: float, max_age_s: float) -> tuple:
-    if len(payload) != size:
-        raise WireError("size", f"{len(payload)} bytes, expected {size}")
-    version, k, sender, seq, time_s, sent_ns, flags, _ = HEADER.unpack_from(payload)
+def _check_header(version: int, k: int, sender: int, time_s: float, kind: Kind | tuple[Kind, ...],
+                  expected_sender: int, now_s: float, max_age_s: float) -> Kind:
+    """The checks every payload's header passes, in this order; its kind."""
     if version != WIRE_VERSION:
         raise WireError("version", f"version {version}, expected {WIRE_VERSION}")
     kinds = kind if isinstance(kind, tuple) else (kind,)
-    if k not in [int(x) for x in kinds]:
+    if k not in kinds:  # an IntEnum compares equal to its int
         raise WireError("kind", f"kind {k}, expected {[int(x) for x in kinds]}")
     if sender != expected_sender:
         raise WireError("sender", f"sender {sender} on the key of agent {expected_sender}")
@@ -167,7 +165,16 @@ def _header(payload: bytes, size: int, kind: Kind | tuple[Kind, ...], expected_s
         raise WireError("stale", f"sample of t={time_s:.4f} s is {now_s - time_s:.4f} s old (> {max_age_s} s)")
     if time_s - now_s > max_age_s:
         raise WireError("future", f"sample of t={time_s:.4f} s is {time_s - now_s:.4f} s ahead of the receiver")
-    return Kind(k), sender, seq, time_s, sent_ns, flags
+    return _KIND_OF[k]
+
+
+def _header(payload: bytes, size: int, kind: Kind | tuple[Kind, ...], expected_sender: int,
+            now_s: float, max_age_s: float) -> tuple:
+    if len(payload) != size:
+        raise WireError("size", f"{len(payload)} bytes, expected {size}")
+    version, k, sender, seq, time_s, sent_ns, flags, _ = HEADER.unpack_from(payload)
+    return (_check_header(version, k, sender, time_s, kind, expected_sender, now_s, max_age_s), sender, seq, time_s,
+            sent_ns, flags)
 
 
 def decode_sample(payload: bytes, expected_sender: int, now_s: float, max_age_s: float,
@@ -197,20 +204,7 @@ def decode_sample(payload: bytes, expected_sender: int, now_s: float, max_age_s:
         raise WireError("size", f"{len(payload)} bytes, expected {SAMPLE_SIZE}")
     fields = _SAMPLE.unpack(payload)
     version, k, sender, seq, time_s, sent_ns, flags = fields[:7]
-    # the header checks of _header, in its order, without building the header twice
-    if version != WIRE_VERSION:
-        raise WireError("version", f"version {version}, expected {WIRE_VERSION}")
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    if k not in kinds:  # an IntEnum compares equal to its int
-        raise WireError("kind", f"kind {k}, expected {[int(x) for x in kinds]}")
-    if sender != expected_sender:
-        raise WireError("sender", f"sender {sender} on the key of agent {expected_sender}")
-    if not math.isfinite(time_s):
-        raise WireError("nan", "timestamp is not finite")
-    if now_s - time_s > max_age_s:
-        raise WireError("stale", f"sample of t={time_s:.4f} s is {now_s - time_s:.4f} s old (> {max_age_s} s)")
-    if time_s - now_s > max_age_s:
-        raise WireError("future", f"sample of t={time_s:.4f} s is {time_s - now_s:.4f} s ahead of the receiver")
+    k = _check_header(version, k, sender, time_s, kind, expected_sender, now_s, max_age_s)
     numbers = fields[8:]
     try:
         total = math.fsum(numbers)  # inf or nan exactly when one of the numbers is
@@ -223,7 +217,7 @@ def decode_sample(payload: bytes, expected_sender: int, now_s: float, max_age_s:
         raise WireError("nan", f"{bad} of {N_VALUES} values are not finite")
     values = np.array(numbers)
     # position and yaw are views of one fresh array that nothing else holds
-    return SampleMessage(_KIND_OF[k], sender, seq, ReferenceSample(time_s, values[:15].reshape(5, 3), values[15:]),
+    return SampleMessage(k, sender, seq, ReferenceSample(time_s, values[:15].reshape(5, 3), values[15:]),
                          sent_ns, flags)
 
 

@@ -62,6 +62,14 @@ def _check_vector(value: np.ndarray, n: int, field: str) -> np.ndarray:
 
 
 @njit(cache=True)
+def vehicle_scalars(par: np.ndarray) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """The vehicle scalars at the head of a kernel's ``par`` array: mass, τ_m, ω_min, ω_max, k_f, T_max, T_min,
+    the tilt limit and the actuator latency (units as :class:`ffcommon.mission.VehicleParams`)."""
+    return (par[P_MASS], par[P_TAU_M], par[P_WMIN], par[P_WMAX], par[P_KF], par[P_TMAX], par[P_TMIN],
+            par[P_MAX_TILT], par[P_LATENCY])
+
+
+@njit(cache=True)
 def _quat_to_rot(q: np.ndarray) -> np.ndarray:
     n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n

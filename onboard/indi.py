@@ -46,9 +46,8 @@ from ffcommon.measurement import Measurement
 from ffcommon.mission import VehicleParams
 from ffcommon.reference import ReferenceSample
 # THRUST_HEADROOM and MIN_THRUST_FRACTION are re-exported: they are part of this module's documented interface
-from onboard.controller_base import (MIN_THRUST_FRACTION, N_VEHICLE_PARAMS, OUT_DIAG, P_KF, P_LATENCY, P_MASS,
-                                     P_MAX_TILT, P_SPAN, P_TAU_M, P_TMAX, P_TMIN, P_WMAX, P_WMIN, THRUST_HEADROOM,
-                                     TrackingControllerBase, _quat_to_rot)
+from onboard.controller_base import (MIN_THRUST_FRACTION, N_VEHICLE_PARAMS, OUT_DIAG, P_SPAN,  # noqa: F401
+                                     THRUST_HEADROOM, TrackingControllerBase, _quat_to_rot, vehicle_scalars)
 from onboard.errors import ControllerNotResetError
 from onboard.filters import filter_step
 from onboard.flatness import (_cross, _dot, _mm3, _mv3, _mv3t, _norm, accelerations_from_snap, attitude_from_thrust_yaw,
@@ -350,15 +349,7 @@ def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np
     into ``out``.
     """
     kx, kv, ka, kxi, kom, inertia = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5]
-    mass = par[P_MASS]
-    tau_m = par[P_TAU_M]
-    wmin = par[P_WMIN]
-    wmax = par[P_WMAX]
-    kf = par[P_KF]
-    tmax = par[P_TMAX]
-    tmin = par[P_TMIN]
-    max_tilt = par[P_MAX_TILT]
-    latency = par[P_LATENCY]
+    mass, tau_m, wmin, wmax, kf, tmax, tmin, max_tilt, latency = vehicle_scalars(par)
     motor_gain = par[_P_MOTOR_GAIN]
     max_fb = par[_P_MAX_FB]
     feedforward = par[_P_FEEDFORWARD] != 0.0

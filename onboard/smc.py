@@ -43,8 +43,8 @@ from ffcommon.frames import GRAVITY_M_S2
 from ffcommon.measurement import Measurement
 from ffcommon.mission import VehicleParams
 from ffcommon.reference import ReferenceSample
-from onboard.controller_base import (N_VEHICLE_PARAMS, OUT_DIAG, P_KF, P_LATENCY, P_MASS, P_MAX_TILT, P_SPAN, P_TAU_M,
-                                     P_TMAX, P_TMIN, P_WMAX, P_WMIN, TrackingControllerBase, _quat_to_rot)
+from onboard.controller_base import (N_VEHICLE_PARAMS, OUT_DIAG, P_SPAN, TrackingControllerBase, _quat_to_rot,
+                                     vehicle_scalars)
 from onboard.errors import ControllerNotResetError
 from onboard.filters import filter_step
 from onboard.flatness import _mv3, _norm, accelerations_from_snap, attitude_from_thrust_yaw, rates_from_jerk
@@ -92,15 +92,7 @@ def _smc_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np.
     normalised command and the diagnostics into ``out``.
     """
     lam, eta, kxi, kom, inertia = vec[0], vec[1], vec[2], vec[3], vec[4]
-    mass = par[P_MASS]
-    tau_m = par[P_TAU_M]
-    wmin = par[P_WMIN]
-    wmax = par[P_WMAX]
-    kf = par[P_KF]
-    tmax = par[P_TMAX]
-    tmin = par[P_TMIN]
-    max_tilt = par[P_MAX_TILT]
-    latency = par[P_LATENCY]
+    mass, tau_m, wmin, wmax, kf, tmax, tmin, max_tilt, latency = vehicle_scalars(par)
     phi = par[_P_PHI]
     max_fb = par[_P_MAX_FB]
     h = par[_P_H]
