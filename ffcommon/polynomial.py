@@ -146,7 +146,7 @@ class PiecewisePolynomial:
         s = (t - self._breaks[k]) / duration
         # compiled per-period path (the agents evaluate their trajectory at 250 Hz); the same
         # Horner recurrence and divisions as _eval_segment, so the numbers are identical
-        return _eval_derivatives(self._monomial[k], s, duration, max_derivative)
+        return segment_derivatives(self._monomial[k], s, duration, max_derivative)
 
     def _eval_segment(self, k: int, s: float, derivative: int) -> np.ndarray:
         c = self._monomial[k]  # (n_axes, order+1)
@@ -169,7 +169,7 @@ class PiecewisePolynomial:
 
 
 @njit(cache=True)
-def _eval_derivatives(c: np.ndarray, s: float, duration: float,
+def segment_derivatives(c: np.ndarray, s: float, duration: float,
                       max_derivative: int) -> np.ndarray:  # pragma: no cover - compiled
     """Rows d = 0..max_derivative: d^d/dt^d of the monomial segment ``c`` (n_axes, order+1) at ``s``."""
     n_axes, n = c.shape

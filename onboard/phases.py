@@ -19,7 +19,7 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
-from ffcommon.polynomial import PiecewisePolynomial, bernstein_to_monomial_matrix
+from ffcommon.polynomial import PiecewisePolynomial, bernstein_to_monomial_matrix, segment_derivatives
 from ffcommon.quaternion import to_euler_zyx
 from ffcommon.reference import ReferenceSample
 from ffcommon.trajfile import TrajectoryFile
@@ -168,17 +168,7 @@ def _sample_kernel(mono: np.ndarray, breaks: np.ndarray, durations: np.ndarray,
                 lo = mid + 1
         k = min(max(lo - 1, 0), n_seg - 1)
         duration = durations[k]
-        s = (t - breaks[k]) / duration
-        for d in range(5):
-            scale = duration ** float(d)
-            for a in range(n_axes):
-                acc = 0.0
-                for j in range(n - 1, d - 1, -1):
-                    factor = 1.0
-                    for r in range(d):
-                        factor *= j - r
-                    acc = acc * s + factor * mono[k, a, j]
-                out[d, a] = acc / scale
+        out = segment_derivatives(mono[k], (t - breaks[k]) / duration, duration, 4)
     pos = np.empty((5, 3))
     yaw = np.empty(3)
     for d in range(5):
