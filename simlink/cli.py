@@ -162,6 +162,8 @@ class _HoverMeter:
 class _Tee:
     def __init__(self, *sinks: object) -> None:
         self._sinks = [s for s in sinks if s is not None]
+        if len(self._sinks) == 1:
+            self.record = self._sinks[0].record  # called every period: skip the loop for the usual lone log
 
     def record(self) -> None:
         for s in self._sinks:

@@ -15,8 +15,10 @@ from __future__ import annotations
 import errno
 import select
 import socket
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import NamedTuple
+
+import numpy as np
 
 from ffcommon.hilwire import ActuatorCommand, WireStats
 from simlink.errors import SimError
@@ -90,6 +92,11 @@ class HilEndpoint:
     def __init__(self, host: str, ports: Mapping[int, int], monitors: Iterable[tuple[str, int]] = ()) -> None:
         self._socks: dict[int, socket.socket] = {}
         self._by_fd: dict[int, tuple[int, socket.socket, ActuatorDatagramDecoder]] = {}
+        # receive_rows() per fd: vehicle id, bound recvfrom_into, bound decoder, command rows, stats
+        self._lean: dict[int, tuple[int, Callable, Callable, np.ndarray, PortStats]] = {}
+        self._buf = np.zeros(_MAX_DATAGRAM, dtype=np.uint8)
+        self._sender_ids: tuple[int, ...] | None = None
+        self._senders: list[tuple[Callable, PortStats]] = []
         self.stats: dict[int, PortStats] = {}
         """Per-vehicle counters."""
         self._poll = select.poll()
@@ -108,6 +115,7 @@ class HilEndpoint:
                 dec = ActuatorDatagramDecoder()
                 self._by_fd[s.fileno()] = (vid, s, dec)
                 self.stats[vid] = PortStats(dec)
+                self._lean[s.fileno()] = (vid, s.recvfrom_into, dec.decode_array, dec.commands, self.stats[vid])
                 self._poll.register(s.fileno(), select.POLLIN)
             self._monitor_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._monitor_sock.setblocking(False)
@@ -138,6 +146,28 @@ class HilEndpoint:
             return False
         st.sent += 1
         return True
+
+    def send_batch(self, vehicle_ids: Sequence[int], datagrams: Iterable[bytes | memoryview]) -> None:
+        """:meth:`send` of ``datagrams[i]`` to ``vehicle_ids[i]`` for every i (the lockstep loop's path).
+
+        Same counters and failure handling as :meth:`send`; the per-vehicle lookups are
+        done once per ``vehicle_ids`` object, not per datagram.
+        """
+        if vehicle_ids is not self._sender_ids:
+            self._senders = [(self._socks[v].sendto, self.stats[v]) for v in vehicle_ids]
+            self._sender_ids = vehicle_ids
+        for (sendto, st), datagram in zip(self._senders, datagrams):
+            peer = st.peer
+            if peer is None:
+                st.unsent += 1
+                continue
+            try:
+                sendto(datagram, peer)
+            except OSError:
+                # a full buffer or an agent whose port vanished (ICMP refused): lockstep sees it as silence
+                st.unsent += 1
+                continue
+            st.sent += 1
 
     def send_monitors(self, datagram: bytes) -> None:
         """Send ``datagram`` to every monitor endpoint (errors are ignored: monitors are optional)."""
@@ -176,12 +206,45 @@ class HilEndpoint:
                                                               r[6] > 0.0, int(r[7])) for r in rows), n))
         return out
 
+    def receive_rows(self, timeout_s: float) -> list[tuple[int, list[list[float]]]]:
+        """:meth:`receive` without the per-command objects (the lockstep loop's path).
+
+        Same waiting, reading, peer and counter rules as :meth:`receive`; returns
+        ``(vehicle_id, rows)`` per port that got a valid frame, ``rows`` being the
+        HIL_ACTUATOR_CONTROLS of the datagram in arrival order as lists
+        ``[time_us, u1, u2, u3, u4, armed, lockstep, system id]`` (floats, the
+        rows of :attr:`simlink.hilpack.ActuatorDatagramDecoder.commands`).
+        """
+        ready = self._poll.poll(max(0.0, timeout_s) * 1000.0)
+        out: list[tuple[int, list[list[float]]]] = []
+        buf = self._buf
+        lean = self._lean
+        for fd, _ in ready:
+            vid, recvfrom_into, decode, rows, st = lean[fd]
+            try:
+                size, addr = recvfrom_into(buf)
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                # ICMP port-unreachable from an earlier send to a vanished agent
+                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
+                    continue
+                raise
+            k, n = decode(buf[:size])
+            if n:
+                st.peer = addr
+                out.append((vid, rows[:k].tolist()))
+        return out
+
     def close(self) -> None:
         """Close every socket (idempotent)."""
         for s in self._socks.values():
             s.close()
         self._socks.clear()
         self._by_fd.clear()
+        self._lean.clear()
+        self._senders = []
+        self._sender_ids = None
         ms = getattr(self, "_monitor_sock", None)
         if ms is not None:
             ms.close()

@@ -267,6 +267,10 @@ class ActuatorDatagramDecoder:
         r = _unpack_actuators(np.frombuffer(data, dtype=np.uint8), self.commands, self._pay, self.counts)
         return int(r[0]), int(r[1])
 
+    def decode_array(self, buf: np.ndarray) -> tuple[int, int]:
+        """:meth:`decode` of a ``uint8`` array (e.g. a view of a receive buffer), without the bytes copy."""
+        return _unpack_actuators(buf, self.commands, self._pay, self.counts)
+
     def stats(self) -> hilwire.WireStats:
         """The counters as a :class:`ffcommon.hilwire.WireStats` snapshot."""
         return hilwire.WireStats(*(int(x) for x in self.counts))

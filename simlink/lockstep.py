@@ -367,10 +367,17 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
 
     if log is not None:
         log.record()
-    send = endpoint.send
+    send_batch = endpoint.send_batch
     receive = endpoint.receive
+    receive_rows = endpoint.receive_rows
     measurements = world.measurement_array()
     armed_now = world.armed_array()
+    # Lockstep fills these in place (a silent vehicle keeps its row) and hands them to world.step_arrays.
+    u_next = world.commands_array().copy()
+    armed_next = world.armed_array().copy()
+    row_of = {v: i for i, v in enumerate(ids)}
+    waiting = barrier.waiting
+    isfinite = math.isfinite
     monotonic = time.monotonic
     t_send = t_wait = t_step = 0.0
     for k in range(n_steps):
@@ -378,41 +385,55 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
         t_us = k * period_us
         hb = k % hb_every == 0
         sq = k % sq_every == 0
-        for vid, datagram in zip(ids, batch.encode(t_us, measurements, armed_now, heartbeat=hb, state_quaternion=sq)):
-            send(vid, datagram)
+        send_batch(ids, batch.encode(t_us, measurements, armed_now, heartbeat=hb, state_quaternion=sq))
         if sq:
             monitor.state(t_us)
         if k % _ABORT_CHECK_STEPS == 0:
             monitor.tick()
             check_abort()
-        commands: dict[int, tuple[float, ...]] = {}
-        armed: dict[int, bool] = {}
         tb = monotonic()
         t_send += tb - ta
         if lockstep:
             barrier.begin(t_us, tb)
-            while not barrier.done:
-                wait = barrier.deadline - monotonic()
-                arrivals = receive(min(wait, _MAX_WAIT_S)) if wait > 0 else receive(0.0)
-                for a in arrivals:
-                    for c in a.commands:
-                        if not _finite(c.controls):
+            waiting = barrier.waiting
+            deadline = barrier.deadline
+            now = tb
+            while waiting:
+                wait = deadline - now
+                got = receive_rows(min(wait, _MAX_WAIT_S)) if wait > 0 else receive_rows(0.0)
+                for vid, rows in got:
+                    for r in rows:
+                        if not isfinite(r[1] + r[2] + r[3] + r[4]):
                             invalid += 1
                             continue
-                        verdict = barrier.answer(a.vehicle_id, c.time_us)
-                        if verdict is None:
-                            stale += 1
-                            continue
-                        commands[a.vehicle_id] = c.controls
-                        armed[a.vehicle_id] = c.armed
+                        r_us = int(r[0])
+                        # the usual answer inline; barrier.answer for the rest (stale, twice, rejoined)
+                        if r_us == t_us and vid in waiting:
+                            waiting.discard(vid)
+                            verdict = "ok"
+                        else:
+                            verdict = barrier.answer(vid, r_us)
+                            if verdict is None:
+                                stale += 1
+                                continue
+                        i = row_of[vid]
+                        u_next[i] = r[1:5]
+                        armed_next[i] = r[5] > 0.0
                         if verdict == "rejoined":
-                            note("rejoined", a.vehicle_id, t_us * 1e-6)
-                if not arrivals:
+                            note("rejoined", vid, t_us * 1e-6)
+                if not got:
                     monitor.tick()
                     check_abort()
-                for vid in barrier.expire(monotonic()):
-                    note("lost", vid, t_us * 1e-6)
+                now = monotonic()
+                if now >= deadline:
+                    for vid in barrier.expire(now):
+                        note("lost", vid, t_us * 1e-6)
+            tc = monotonic()
+            t_wait += tc - tb
+            world.step_arrays(u_next, armed_next)
         else:
+            commands: dict[int, tuple[float, ...]] = {}
+            armed: dict[int, bool] = {}
             deadline = t0 + (k + 1) * period_s
             while True:
                 now = monotonic()
@@ -437,9 +458,9 @@ def run(world: World, endpoint: HilEndpoint, settings: LoopSettings, *, log: Gro
                 elif not silent and vid in rt_lost:
                     rt_lost.discard(vid)
                     note("rejoined", vid, t_us * 1e-6)
-        tc = monotonic()
-        t_wait += tc - tb
-        world.step(commands, armed)
+            tc = monotonic()
+            t_wait += tc - tb
+            world.step(commands, armed)
         if log is not None:
             log.record()
         t_step += monotonic() - tc

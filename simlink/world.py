@@ -300,6 +300,24 @@ class World:
             if i is None:
                 raise UnknownVehicleError(vid, self.vehicle_ids)
             self._armed[i] = bool(a)
+        self._advance()
+
+    def step_arrays(self, commands: np.ndarray, armed: np.ndarray) -> None:
+        """:meth:`step` with the commands and armed flags of every vehicle as arrays (the lockstep loop's path).
+
+        Parameters
+        ----------
+        commands
+            ``(N, 4)`` normalised motor commands, rows in :attr:`vehicle_ids` order (a vehicle
+            that sent nothing keeps its row from the last period, e.g. :meth:`commands_array`).
+        armed
+            ``(N,)`` armed flags, same order.
+        """
+        self._u[:] = commands
+        self._armed[:] = armed
+        self._advance()
+
+    def _advance(self) -> None:
         if not self._update_omega_c():
             bad = [self.vehicle_ids[i] for i in np.flatnonzero(~np.isfinite(self._u).all(axis=1))]
             self._u[~np.isfinite(self._u)] = 0.0
