@@ -152,3 +152,33 @@ def test_commands_that_are_not_finite_are_dropped_and_do_not_crash_the_world() -
     assert res.lost == (2,) and res.events[0].time_s == pytest.approx(0.2)
     assert res.invalid_commands >= 1
     assert np.isfinite(world.commands_array()).all()
+
+
+def test_lean_receive_and_send_match_the_public_ones() -> None:
+    ids = (1, 2)
+    with HilEndpoint("127.0.0.1", {v: 20640 + v for v in ids}) as ep, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as c1, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as c2:
+        c1.bind(("127.0.0.1", 0))
+        c2.bind(("127.0.0.1", 0))
+        ep.send_batch(ids, [b"x", b"y"])  # no peer yet
+        assert ep.stats[1].unsent == 1 and ep.stats[2].unsent == 1
+        one = hilwire.ActuatorEncoder(1).encode(4000, (0.1, 0.2, 0.3, 0.4), armed=True)
+        two = hilwire.ActuatorEncoder(2).encode(8000, (0.5, 0.6, 0.7, float("nan")), armed=False)
+        c1.sendto(one + one, ("127.0.0.1", 20641))
+        c2.sendto(b"garbage", ("127.0.0.1", 20642))
+        time.sleep(0.05)
+        got = dict(ep.receive_rows(1.0))
+        assert list(got) == [1] and len(got[1]) == 2 and ep.stats[2].peer is None
+        assert got[1][0][0] == 4000 and got[1][0][5] == 1.0
+        assert got[1][0][1:5] == list(np.float32([0.1, 0.2, 0.3, 0.4]))
+        assert ep.stats[2].wire.garbage_datagrams == 1
+        c2.sendto(two, ("127.0.0.1", 20642))
+        time.sleep(0.05)
+        (vid, rows), = ep.receive_rows(1.0)
+        assert vid == 2 and rows[0][0] == 8000 and rows[0][5] == 0.0 and np.isnan(rows[0][4])
+        assert ep.stats[1].peer == c1.getsockname() and ep.stats[2].peer == c2.getsockname()
+        assert ep.receive_rows(0.0) == []
+        ep.send_batch(ids, [b"to1", b"to2"])
+        assert c1.recv(100) == b"to1" and c2.recv(100) == b"to2"
+        assert ep.stats[1].sent == 1 and ep.stats[2].sent == 1

@@ -158,3 +158,22 @@ def test_hover_helper_stays_on_ground_when_placed_there_and_gravity_reads_right(
     # Exactly hover thrust on the ground: the net force does not lift it.
     assert s.landed and s.position_ned[2] == 0.0
     np.testing.assert_allclose(world.sensors(1).accel_frd, [0.0, 0.0, -GRAVITY_M_S2], atol=1e-12)
+
+
+def test_step_arrays_matches_step_with_mappings() -> None:
+    a, b = World(case_study()), World(case_study())
+    for w in (a, b):
+        w.set_initial_state(1, [0.0, 0.0, -2.0], hover=True)
+    rng = np.random.default_rng(3)
+    u = b.commands_array().copy()
+    armed = b.armed_array().copy()
+    for k in range(50):
+        cmd = {1: rng.uniform(0.3, 0.7, 4)} if k % 3 else {}
+        a.step(cmd, {1: True} if cmd else {})
+        if cmd:
+            u[b.index_of(1)] = cmd[1]
+            armed[b.index_of(1)] = True
+        b.step_arrays(u, armed)
+    assert np.array_equal(a.state_array(), b.state_array())
+    assert np.array_equal(a.measurement_array(), b.measurement_array())
+    assert np.array_equal(a.commands_array(), b.commands_array())
