@@ -256,7 +256,8 @@ class ActuatorDatagramDecoder:
         """Rows [time_us, u1, u2, u3, u4, armed, lockstep, system id] of the last :meth:`decode`."""
         self.counts = np.zeros(len(COUNTERS), dtype=np.int64)
         """Receive counters in :data:`COUNTERS` order (cumulative)."""
-        self.decode(b"\xfd")  # compile now
+        self.decode(b"\xfd")  # compile now, for read-only (bytes) and writable (receive buffer) arrays
+        self.decode_array(np.full(1, 0xFD, dtype=np.uint8))
         self.counts[:] = 0
 
     def decode(self, data: bytes) -> tuple[int, int]:
