@@ -256,7 +256,8 @@ class ActuatorDatagramDecoder:
         """Rows [time_us, u1, u2, u3, u4, armed, lockstep, system id] of the last :meth:`decode`."""
         self.counts = np.zeros(len(COUNTERS), dtype=np.int64)
         """Receive counters in :data:`COUNTERS` order (cumulative)."""
-        self.decode(b"\xfd")  # compile now
+        self.decode(b"\xfd")  # compile now, for read-only (bytes) and writable (receive buffer) arrays
+        self.decode_array(np.full(1, 0xFD, dtype=np.uint8))
         self.counts[:] = 0
 
     def decode(self, data: bytes) -> tuple[int, int]:
@@ -266,6 +267,10 @@ class ActuatorDatagramDecoder:
         """
         r = _unpack_actuators(np.frombuffer(data, dtype=np.uint8), self.commands, self._pay, self.counts)
         return int(r[0]), int(r[1])
+
+    def decode_array(self, buf: np.ndarray) -> tuple[int, int]:
+        """:meth:`decode` of a ``uint8`` array (e.g. a view of a receive buffer), without the bytes copy."""
+        return _unpack_actuators(buf, self.commands, self._pay, self.counts)
 
     def stats(self) -> hilwire.WireStats:
         """The counters as a :class:`ffcommon.hilwire.WireStats` snapshot."""
