@@ -127,11 +127,11 @@ def plan(mission: Mission, mode: str | None):
 
 
 def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, timeout_s: float,
-                  startup_timeout_s: float) -> dict:
+                  startup_timeout_s: float, pin: bool = True) -> dict:
     """The ``gcs run`` flow with processes; figures of the loop and the run's metrics."""
     from groundstation.metrics import compute_metrics
     from groundstation.mission_control import MissionControl
-    from groundstation.sitl import SitlLayout, ensure_keys, start_agents, start_simulator
+    from groundstation.sitl import SitlLayout, ensure_keys, host_cpu_plan, start_agents, start_simulator
     from groundstation.supervisor import ProcessSupervisor
 
     layout = SitlLayout(run_dir)
@@ -141,9 +141,11 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
     first: list[float] = []  # (wall, vehicle time) of the first telemetry with time > 0
     last: list[float] = []
     cpu_at_first: dict[str, float] = {}  # CPU s per child when the loop began (start-up excluded)
+    cpus = host_cpu_plan(mission) if pin else None
     with ProcessSupervisor(layout.process_logs_dir) as sup:
         extra = ("--startup-timeout", f"{startup_timeout_s:g}")
-        start_agents(sup, mission_path, mission, layout, agent_extra={v: extra for v in mission.team.ids})
+        start_agents(sup, mission_path, mission, layout, agent_extra={v: extra for v in mission.team.ids},
+                     cpu_plan=cpus)
         sampler = UsageSampler({c.name: c.process.pid for c in sup.children})
         mc_box: list[MissionControl] = []
 
@@ -165,7 +167,7 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
         try:
             mc.upload(files)
             mc.schedule(files, takeoff_time_s=1.0)
-            start_simulator(sup, mission_path, mission, layout, duration_s=duration)
+            start_simulator(sup, mission_path, mission, layout, duration_s=duration, cpu_plan=cpus)
             sampler.pids["simlink"] = sup.children[-1].process.pid
             mc.watch(timeout_s)
             if mission.mission_phase is not None:
@@ -201,6 +203,7 @@ def run_processes(mission: Mission, mission_path: Path, files, run_dir: Path, ti
         "simlink_rss_mib": sim.hwm_kib / 1024.0,
         "gcs_cpu_s": gcs_cpu,
         "sitl_cpu_total_s": sum(u.cpu_s for u in agents) + sim.cpu_s + gcs_cpu,
+        "cpu_plan": cpus.describe() if cpus is not None else "scheduler",
         # CPU during the closed loop only (first to last telemetry; start-up excluded), per control period
         "agent_cpu_per_period_us": sum(agent_loop_cpu) / n / periods * 1e6 if periods > 0 else math.nan,
         "agent_cpu_per_period_max_us": max(agent_loop_cpu, default=0.0) / periods * 1e6 if periods > 0 else math.nan,
@@ -245,7 +248,7 @@ METRIC_KEYS = ("formation_error_m", "reconstruction_error_m", "reconstruction_ti
 
 def benchmark(agents: int, *, mode: str | None, base_port: int, keep: Path | None, timeout_s: float,
               inprocess: bool = True, processes: bool = True, lost_timeout_s: float | None = None,
-              startup_timeout_s: float = 900.0) -> dict:
+              startup_timeout_s: float = 900.0, pin: bool = True) -> dict:
     """Run the benchmark; the flat result object."""
     source = mission_for(agents)
     if not source.exists():
@@ -265,7 +268,7 @@ def benchmark(agents: int, *, mode: str | None, base_port: int, keep: Path | Non
                      "planner_mode": files.summary["formation"]["mode"]}
         load_before = os.getloadavg()[0]
         if processes:
-            proc = run_processes(mission, mission_path, files, work / "sitl", timeout_s, startup_timeout_s)
+            proc = run_processes(mission, mission_path, files, work / "sitl", timeout_s, startup_timeout_s, pin)
             m = proc.pop("metrics")
             out.update(proc)
             out.update({k: _json_value(m.get(k)) for k in METRIC_KEYS})
@@ -339,6 +342,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="wall s for the agents to start and answer (N processes importing at once on a loaded host)")
     ap.add_argument("--lost-timeout", type=float, default=None,
                     help="override sim.lost_timeout_s (wall s); default: the mission's, 10 s for more than 5 agents")
+    ap.add_argument("--no-pin", action="store_true",
+                    help="let the scheduler place the processes (default: one CPU each, as gcs run does)")
     which = ap.add_mutually_exclusive_group()
     which.add_argument("--no-inprocess", action="store_true", help="only the process run")
     which.add_argument("--inprocess-only", action="store_true", help="only the in-process run")
@@ -352,7 +357,7 @@ def main(argv: list[str] | None = None) -> int:
                       inprocess=not args.no_inprocess, processes=not args.inprocess_only,
                       lost_timeout_s=args.lost_timeout if args.lost_timeout is not None else (
                           10.0 if args.agents > 5 else None),
-                      startup_timeout_s=args.startup_timeout)
+                      startup_timeout_s=args.startup_timeout, pin=not args.no_pin)
     except (FileNotFoundError, ValueError, FormflightError) as exc:
         print(f"e2e: {exc}", file=sys.stderr)
         return 2

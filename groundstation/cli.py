@@ -212,8 +212,10 @@ def dispatch(mission_path: str, plan_dir: str, tlog_dir: str, connect_timeout: f
               help="Seconds to wait for every agent's heartbeat.")
 @click.option("--plan", "plan_dir", type=click.Path(file_okay=False), default=None,
               help="Fly this plan directory (from 'gcs plan') instead of planning; with it a lockstep run repeats exactly.")
+@click.option("--no-pin", is_flag=True,
+              help="Let the scheduler place simlink and the agents instead of giving each a CPU by load and graph.")
 def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None, no_report: bool,
-        external: bool, connect_timeout: float, plan_dir: str | None) -> None:
+        external: bool, connect_timeout: float, plan_dir: str | None, no_pin: bool) -> None:
     """The main job: plan, start simlink and the agents, fly the mission in SITL, report."""
     from groundstation.errors import GroundStationError
     from groundstation.metrics import compute_metrics
@@ -255,7 +257,8 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     if external:
         times, code = _fly_external(mission, files, layout, duration, connect_timeout)
     else:
-        times, code = _fly_supervised(mission_path, mission, files, layout, duration, realtime, connect_timeout)
+        times, code = _fly_supervised(mission_path, mission, files, layout, duration, realtime, connect_timeout,
+                                      pin=not no_pin)
     if times is None:
         sys.exit(code)
     if external:
@@ -282,22 +285,25 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
 
 
 def _fly_supervised(mission_path: str, mission: Mission, files: "PlanFiles", layout: "SitlLayout", duration: float,
-                    realtime: bool, connect_timeout: float) -> tuple["FlightTimes | None", int]:
+                    realtime: bool, connect_timeout: float, pin: bool = True) -> tuple["FlightTimes | None", int]:
     """``gcs run``: start the agents and the simulator as children and fly; returns (FlightTimes | None, code)."""
     from groundstation.errors import GroundStationError
     from groundstation.mission_control import MissionFailed
-    from groundstation.sitl import start_agents, start_simulator
+    from groundstation.sitl import host_cpu_plan, start_agents, start_simulator
     from groundstation.supervisor import ChildDied, ProcessSupervisor
 
     code = 0
     times = None
     out = layout.run_dir
+    cpus = host_cpu_plan(mission) if pin else None
     with ProcessSupervisor(layout.process_logs_dir) as sup:
-        start_agents(sup, Path(mission_path), mission, layout)
-        _say(f"started {len(mission.team.ids)} agents; logs in {layout.process_logs_dir}")
+        start_agents(sup, Path(mission_path), mission, layout, cpu_plan=cpus)
+        _say(f"started {len(mission.team.ids)} agents; logs in {layout.process_logs_dir}"
+             + (f"; {cpus.describe()}" if cpus is not None else ""))
 
         def simulator() -> None:
-            start_simulator(sup, Path(mission_path), mission, layout, realtime=realtime, duration_s=duration)
+            start_simulator(sup, Path(mission_path), mission, layout, realtime=realtime, duration_s=duration,
+                            cpu_plan=cpus)
             _say(f"started simlink ({'real time' if realtime else 'lockstep'})")
 
         try:

@@ -7,6 +7,7 @@ over MAVLink like with real vehicles.
 
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +15,7 @@ from pathlib import Path
 from ffcommon.credentials import generate_zenoh_credentials, zenoh_folder
 from ffcommon.mavsign import signing_key_path
 from ffcommon.mission import Mission
+from groundstation.cpu_plan import CpuPlan, plan_cpus
 from groundstation.keys import generate_signing_keys
 from groundstation.supervisor import ProcessSupervisor
 
@@ -85,24 +87,35 @@ def agent_argv(mission_path: Path, layout: SitlLayout, vehicle_id: int, extra: t
             "--log", str(layout.agents_dir), "--staging", str(layout.staging_dir(vehicle_id)), *extra]
 
 
+def host_cpu_plan(mission: Mission) -> CpuPlan:
+    """The CPU plan of a run with every process on this host, over the CPUs this process may use."""
+    return plan_cpus(mission, sorted(os.sched_getaffinity(0)))
+
+
 def start_agents(supervisor: ProcessSupervisor, mission_path: Path, mission: Mission, layout: SitlLayout, *,
-                 agent_extra: dict[int, tuple[str, ...]] | None = None) -> None:
-    """Start every agent under ``supervisor`` (they wait for the simulator's first frame)."""
+                 agent_extra: dict[int, tuple[str, ...]] | None = None, cpu_plan: CpuPlan | None = None) -> None:
+    """Start every agent under ``supervisor`` (they wait for the simulator's first frame); with ``cpu_plan``
+    each moves to its CPU once set up (``--cpu``: after zenoh's threads exist, which are sized by the CPUs
+    the process may use at start)."""
     for vid in mission.team.ids:
         extra = (agent_extra or {}).get(vid, ())
+        if cpu_plan is not None:
+            extra = (*extra, "--cpu", str(cpu_plan.agents[vid]))
         supervisor.start(f"agent-{vid}", agent_argv(mission_path, layout, vid, extra))
 
 
 def start_simulator(supervisor: ProcessSupervisor, mission_path: Path, mission: Mission, layout: SitlLayout, *,
-                    realtime: bool = False, duration_s: float | None = None) -> None:
-    """Start ``simlink`` under ``supervisor``."""
+                    realtime: bool = False, duration_s: float | None = None, cpu_plan: CpuPlan | None = None) -> None:
+    """Start ``simlink`` under ``supervisor`` (with ``cpu_plan``, on its CPU)."""
+    extra = ("--cpu", str(cpu_plan.simulator)) if cpu_plan is not None else ()
     supervisor.start("simlink", simlink_argv(mission_path, layout, realtime=realtime,
-                                             duration_s=duration_s or mission.sim.duration_s))
+                                             duration_s=duration_s or mission.sim.duration_s, extra=extra))
 
 
 def start_team(supervisor: ProcessSupervisor, mission_path: Path, mission: Mission, layout: SitlLayout, *,
                realtime: bool = False, duration_s: float | None = None,
-               agent_extra: dict[int, tuple[str, ...]] | None = None) -> None:
+               agent_extra: dict[int, tuple[str, ...]] | None = None, cpu_plan: CpuPlan | None = None) -> None:
     """Start the simulator and every agent under ``supervisor``."""
-    start_simulator(supervisor, mission_path, mission, layout, realtime=realtime, duration_s=duration_s)
-    start_agents(supervisor, mission_path, mission, layout, agent_extra=agent_extra)
+    start_simulator(supervisor, mission_path, mission, layout, realtime=realtime, duration_s=duration_s,
+                    cpu_plan=cpu_plan)
+    start_agents(supervisor, mission_path, mission, layout, agent_extra=agent_extra, cpu_plan=cpu_plan)

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import click
 
+from ffcommon.affinity import parse_cpu_list, pin_process
+
 from ffcommon.errors import FormflightError
 from ffcommon.mission import load_mission
 from onboard.errors import AgentError
@@ -46,14 +48,22 @@ def _host_port(value: str | None, default_host: str, default_port: int) -> tuple
 @click.option("--staging", type=click.Path(file_okay=False), default=None, help="FTP staging folder.")
 @click.option("--log", "log_dir", type=click.Path(file_okay=False), default=None,
               help="Write agent_<id>.npz (references, estimates, phases) here at exit.")
+@click.option("--cpu", "cpu_list", default=None, metavar="LIST",
+              help="Run this process (all its threads) on these CPUs, e.g. 1 or 0-1 (SITL on one host).")
 @click.option("--startup-timeout", type=float, default=60.0, show_default=True,
               help="Seconds to wait for the simulator's first sensor frame.")
 @click.option("--sim-timeout", type=float, default=None,
               help="Seconds without sensor frames before the simulator link is lost (default: 10, or the mission's lost_timeout_s + 1 if longer).")
 def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | None, gcs_host: str | None,
          no_signing: bool, controller: str | None, no_zenoh: bool, zenoh_auth: str, staging: str | None,
-         log_dir: str | None, startup_timeout: float, sim_timeout: float | None) -> None:
+         log_dir: str | None, cpu_list: str | None, startup_timeout: float, sim_timeout: float | None) -> None:
     """Run the agent of vehicle ID: flight-hardware link, GCS server, consensus, control."""
+    cpus = None
+    if cpu_list is not None:
+        try:
+            cpus = parse_cpu_list(cpu_list)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--cpu") from None
     from onboard.agent import Agent, AgentOptions  # heavy imports after argument checks
 
     try:
@@ -87,6 +97,14 @@ def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | No
     print(f"onboard: vehicle {vehicle_id} ({'leader' if agent.is_leader else 'follower'}), "
           f"sim {options.sim_host}:{options.sim_port}, GCS udp {options.gcs_host}:{options.gcs_port} "
           f"({'signed' if options.signing else 'unsigned'}), controller {options.controller}", flush=True)
+    if cpus is not None:
+        # after the zenoh session and the compiled kernels are up, so their threads move too
+        try:
+            pin_process(cpus)
+        except OSError as exc:
+            click.echo(f"onboard: error: --cpu {cpu_list}: {exc}", err=True)
+            agent.close()
+            sys.exit(2)
     # everything built so far lives for the whole flight: keep it out of the collector's scans
     gc.collect()
     gc.freeze()

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ffcommon.affinity import parse_cpu_list, pin_process
 from ffcommon.errors import FormflightError, MissionError
 from ffcommon.mission import Mission, Team, load_mission
 from simlink.errors import SimError
@@ -197,6 +198,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--lost-timeout", type=float,
                     help="wall s before a silent vehicle is lost (default: sim.lost_timeout_s)")
     ap.add_argument("--json", type=Path, help="write the run summary as one flat JSON object")
+    ap.add_argument("--cpu", metavar="LIST", help="run this process (all its threads) on these CPUs, e.g. 0 or 0-1")
     ap.add_argument("--quiet", action="store_true", help="no event lines, only the summary")
     ap.set_defaults(mode=LOCKSTEP)
     return ap
@@ -280,6 +282,12 @@ def execute(args: argparse.Namespace) -> int:
         monitors = [parse_endpoint(m) for m in args.monitor]
     except ValueError as exc:
         raise UsageError(f"--monitor: {exc}") from None
+    cpus = None
+    if args.cpu is not None:
+        try:
+            cpus = parse_cpu_list(args.cpu)
+        except ValueError as exc:
+            raise UsageError(f"--cpu: {exc}") from None
     # our own children are watched (a dead one stops the run), so they may take long to start
     # (a fresh clone compiles its numba kernels first)
     start_timeout = args.start_timeout or (_DEMO_START_TIMEOUT_S if args.demo_hover else _START_TIMEOUT_S)
@@ -312,6 +320,11 @@ def execute(args: argparse.Namespace) -> int:
             # after the hellos: the children's start-up stays out of their CPU count
             cpu_children[0] = children.cpu_seconds() if args.demo_hover else None
 
+        if cpus is not None:
+            try:
+                pin_process(cpus)
+            except OSError as exc:
+                raise UsageError(f"--cpu {args.cpu}: {exc}") from None
         gc.collect()
         gc.freeze()  # the world, sockets and codecs live for the whole run: keep them out of the collector's scans
         res = run(world, endpoint, settings, log=_Tee(log, meter), abort=abort, on_event=on_event,

@@ -184,6 +184,13 @@ def test_pymavlink_mavftp_tool_puts_lists_crcs_and_gets(tmp_path: Path) -> None:
         assert (tmp_path / "back.bin").read_bytes() == local.read_bytes()
 
 
+def test_agent_cpu_option_is_checked(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "onboard.cli", "--mission", "missions/case_study.toml", "--id", "1",
+                          "--cpu", "1-x"], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parents[2])
+    assert out.returncode == 2 and "--cpu" in out.stderr and "'1-x'" in out.stderr and "Traceback" not in out.stderr
+
+
 def test_bad_command_line_input_exits_2_with_a_message(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text("[mission]\nname = 'x'\n")

@@ -72,6 +72,8 @@ def test_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     (["--monitor", "nohost"], "--monitor"),
     (["--monitor", "127.0.0.1:99999"], "--monitor"),
     (["--hil-base-port", "80"], "--hil-base-port"),
+    (["--cpu", "x"], "--cpu"),
+    (["--cpu", "4095"], "--cpu 4095"),
 ])
 def test_bad_options_exit_2(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
     # a later option wins, so "--hil-base-port 80" replaces the safe default
