@@ -185,26 +185,9 @@ class HilEndpoint:
         exception. Returns an empty list on timeout. Malformed datagrams are
         counted in :attr:`stats` and never raise.
         """
-        ready = self._poll.poll(max(0.0, timeout_s) * 1000.0)
-        out: list[Arrival] = []
-        for fd, _ in ready:
-            vid, sock, dec = self._by_fd[fd]
-            try:
-                data, addr = sock.recvfrom(_MAX_DATAGRAM)
-            except BlockingIOError:
-                continue
-            except OSError as exc:
-                # ICMP port-unreachable from an earlier send to a vanished agent
-                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
-                    continue
-                raise
-            k, n = dec.decode(data)
-            if n:
-                self.stats[vid].peer = addr
-                rows = dec.commands[:k].tolist()
-                out.append(Arrival(vid, tuple(ActuatorCommand(int(r[0]), (r[1], r[2], r[3], r[4]), r[5] > 0.0,
-                                                              r[6] > 0.0, int(r[7])) for r in rows), n))
-        return out
+        return [Arrival(vid, tuple(ActuatorCommand(int(r[0]), (r[1], r[2], r[3], r[4]), r[5] > 0.0, r[6] > 0.0,
+                                                   int(r[7])) for r in rows), n)
+                for vid, rows, n in self._read_ready(timeout_s)]
 
     def receive_rows(self, timeout_s: float) -> list[tuple[int, list[list[float]]]]:
         """:meth:`receive` without the per-command objects (the lockstep loop's path).
@@ -215,8 +198,13 @@ class HilEndpoint:
         ``[time_us, u1, u2, u3, u4, armed, lockstep, system id]`` (floats, the
         rows of :attr:`simlink.hilpack.ActuatorDatagramDecoder.commands`).
         """
+        return [(vid, rows) for vid, rows, _ in self._read_ready(timeout_s)]
+
+    def _read_ready(self, timeout_s: float) -> list[tuple[int, list[list[float]], int]]:
+        """Wait up to ``timeout_s``, read one datagram per readable port: ``(vehicle_id, command rows, valid
+        frames)`` for each that held a valid frame."""
         ready = self._poll.poll(max(0.0, timeout_s) * 1000.0)
-        out: list[tuple[int, list[list[float]]]] = []
+        out: list[tuple[int, list[list[float]], int]] = []
         buf = self._buf
         lean = self._lean
         for fd, _ in ready:
@@ -233,7 +221,7 @@ class HilEndpoint:
             k, n = decode(buf[:size])
             if n:
                 st.peer = addr
-                out.append((vid, rows[:k].tolist()))
+                out.append((vid, rows[:k].tolist(), n))
         return out
 
     def close(self) -> None:
