@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.e2e._acceptance import assert_case_study_metrics
 from tests.onboard._agent_sitl import mission_copy
 
 pytestmark = pytest.mark.slow
@@ -44,14 +45,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict, Path]:
 
 def test_case_study_meets_the_paper(runs: tuple[dict, dict, Path]) -> None:
     m, _, tmp = runs
-    assert m["formation_error_m"] <= 1e-3, m["formation_error_m"]
-    assert m["collisions"] == 0
-    assert m["min_obstacle_clearance_m"] > 0.0
-    assert m["min_vehicle_separation_m"] > 1.0
-    assert m["reconstruction_error_m"] < 1e-3
-    assert m["reconstruction_time_s"] <= 2.0
-    assert m["all_in_target"] is True
-    assert m["leader_e_p_rms"] <= 0.0372
+    assert_case_study_metrics(m)
     assert m["lost_vehicles"] == []
     report = tmp / "run1" / "report"
     for name in ("index.html", "fig5_formation.png", "fig6_mission.png", "reconstruction_error.png",

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.e2e._acceptance import assert_case_study_metrics
+
 pytestmark = [pytest.mark.docker, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -50,14 +52,7 @@ def test_case_study_in_containers_meets_the_paper(engine: None, tmp_path: Path) 
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
     m = json.loads(out.read_text(encoding="utf-8"))
     assert m["passed"] is True
-    assert m["formation_error_m"] <= 1e-3, m["formation_error_m"]
-    assert m["collisions"] == 0
-    assert m["min_obstacle_clearance_m"] > 0.0
-    assert m["min_vehicle_separation_m"] > 1.0
-    assert m["reconstruction_error_m"] < 1e-3
-    assert m["reconstruction_time_s"] <= 2.0
-    assert m["all_in_target"] is True
-    assert m["leader_e_p_rms"] <= 0.0372
+    assert_case_study_metrics(m)
     assert m["vehicles"] == 5
     for step in ("image_build_s", "keys_s", "start_team_s", "flight_s", "team_exit_s"):
         assert m[step] >= 0.0, step

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.e2e._acceptance import assert_case_study_metrics
 from tests.onboard._agent_sitl import mission_copy
 
 pytestmark = pytest.mark.slow
@@ -53,13 +54,6 @@ def test_external_team_flies_the_case_study(tmp_path: Path) -> None:
     assert "simlink-gate: stop requested" in (logs / "simlink.log").read_text()
     m = json.loads((run / "metrics.json").read_text())
     assert m["vehicles"] == 5
-    assert m["formation_error_m"] <= 1e-3, m["formation_error_m"]
-    assert m["collisions"] == 0
-    assert m["min_obstacle_clearance_m"] > 0.0
-    assert m["min_vehicle_separation_m"] > 1.0
-    assert m["reconstruction_error_m"] < 1e-3
-    assert m["reconstruction_time_s"] <= 2.0
-    assert m["all_in_target"] is True
-    assert m["leader_e_p_rms"] <= 0.0372
+    assert_case_study_metrics(m)
     assert m["lost_vehicles"] == []
     assert float((run / "simulator.go").read_text()) > m["mission_end_s"]
