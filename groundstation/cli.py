@@ -287,13 +287,9 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
 def _fly_supervised(mission_path: str, mission: Mission, files: "PlanFiles", layout: "SitlLayout", duration: float,
                     realtime: bool, connect_timeout: float, pin: bool = True) -> tuple["FlightTimes | None", int]:
     """``gcs run``: start the agents and the simulator as children and fly; returns (FlightTimes | None, code)."""
-    from groundstation.errors import GroundStationError
-    from groundstation.mission_control import MissionFailed
     from groundstation.sitl import host_cpu_plan, start_agents, start_simulator
-    from groundstation.supervisor import ChildDied, ProcessSupervisor
+    from groundstation.supervisor import ProcessSupervisor
 
-    code = 0
-    times = None
     out = layout.run_dir
     cpus = host_cpu_plan(mission) if pin else None
     with ProcessSupervisor(layout.process_logs_dir) as sup:
@@ -306,21 +302,8 @@ def _fly_supervised(mission_path: str, mission: Mission, files: "PlanFiles", lay
                             cpu_plan=cpus)
             _say(f"started simlink ({'real time' if realtime else 'lockstep'})")
 
-        try:
-            times = fly(mission, files, out / "tlogs", check=sup.check, start_simulator=simulator,
-                        connect_timeout_s=connect_timeout)
-        except MissionFailed as exc:
-            click.secho(f"gcs: mission failed: {exc}", fg="red", err=True)
-            code = EXIT_FAILED
-        except ChildDied as exc:
-            click.secho(f"gcs: {exc}", fg="red", err=True)
-            code = EXIT_FAILED
-        except KeyboardInterrupt:
-            click.secho("gcs: interrupted; stopping every process", fg="yellow", err=True)
-            code = EXIT_FAILED
-        except GroundStationError as exc:
-            click.secho(f"gcs: error: {exc}", fg="red", err=True)
-            code = EXIT_BAD_INPUT
+        times, code = _fly_reporting(mission, files, out / "tlogs", simulator, connect_timeout,
+                                     "stopping every process", check=sup.check)
         # the simulator and the agents write their compressed logs on SIGTERM: on a loaded host that
         # takes longer than the supervisor's default 3 s, and a SIGKILL leaves a truncated ground truth
         sup.stop_all(grace_s=STOP_GRACE_S)
@@ -350,32 +333,41 @@ def _check_external(mission: Mission, layout: "SitlLayout", realtime: bool) -> N
 def _fly_external(mission: Mission, files: "PlanFiles", layout: "SitlLayout", duration: float,
                  connect_timeout: float) -> tuple["FlightTimes | None", int]:
     """``gcs run --external-team``: fly agents and a simulator someone else started; returns (FlightTimes | None, code)."""
-    from groundstation.errors import GroundStationError
     from groundstation.external import release_simulator, stop_simulator
-    from groundstation.mission_control import MissionFailed
-
-    code = 0
-    times = None
 
     def simulator() -> None:
         release_simulator(layout, duration)
         _say(f"released the simulator ({duration:g} s simulated, lockstep)")
 
     try:
-        times = fly(mission, files, layout.run_dir / "tlogs", start_simulator=simulator,
-                    connect_timeout_s=connect_timeout)
-    except MissionFailed as exc:
-        click.secho(f"gcs: mission failed: {exc}", fg="red", err=True)
-        code = EXIT_FAILED
-    except KeyboardInterrupt:
-        click.secho("gcs: interrupted; stopping the simulator", fg="yellow", err=True)
-        code = EXIT_FAILED
-    except GroundStationError as exc:
-        click.secho(f"gcs: error: {exc}", fg="red", err=True)
-        code = EXIT_BAD_INPUT
+        return _fly_reporting(mission, files, layout.run_dir / "tlogs", simulator, connect_timeout,
+                              "stopping the simulator")
     finally:
         stop_simulator(layout)
-    return times, code
+
+
+def _fly_reporting(mission: Mission, files: "PlanFiles", tlog_dir: Path, start_simulator, connect_timeout: float,
+                   on_interrupt: str, check=lambda: None) -> tuple["FlightTimes | None", int]:
+    """:func:`fly`, with its failures told in one line each; returns (FlightTimes | None, exit code)."""
+    from groundstation.errors import GroundStationError
+    from groundstation.mission_control import MissionFailed
+    from groundstation.supervisor import ChildDied
+
+    try:
+        return fly(mission, files, tlog_dir, check=check, start_simulator=start_simulator,
+                   connect_timeout_s=connect_timeout), 0
+    except MissionFailed as exc:
+        click.secho(f"gcs: mission failed: {exc}", fg="red", err=True)
+        return None, EXIT_FAILED
+    except ChildDied as exc:
+        click.secho(f"gcs: {exc}", fg="red", err=True)
+        return None, EXIT_FAILED
+    except KeyboardInterrupt:
+        click.secho(f"gcs: interrupted; {on_interrupt}", fg="yellow", err=True)
+        return None, EXIT_FAILED
+    except GroundStationError as exc:
+        click.secho(f"gcs: error: {exc}", fg="red", err=True)
+        return None, EXIT_BAD_INPUT
 
 
 # --------------------------------------------------------------------------------------------

@@ -26,7 +26,7 @@ from onboard.health import HealthMonitor, HealthStatus
 from onboard.indi import IndiController
 from onboard.observer import LeaderObserver
 from onboard.observer import warm_up as observer_warm_up
-from onboard.phases import Drive, FailsafeSettings, Phase, PhaseMachine
+from onboard.phases import Drive, FailsafeSettings, PhaseMachine
 from onboard.phases import warm_up as phases_warm_up
 from onboard.smc import SmcController
 
