@@ -322,8 +322,9 @@ class GcsServer:
             self._peers.pop(min(self._peers, key=self._peers.__getitem__))
         new = addr not in self._peers
         self._peers[addr] = self._clock()
-        if new:
-            self._next_due = -math.inf  # greet a new peer right away
+        if new:  # greet a new peer right away: a heartbeat now, not at the next 1 Hz slot
+            self._due[mavlink.MAVLINK_MSG_ID_HEARTBEAT] = -math.inf
+            self._next_due = -math.inf
 
     def _for_us(self, target_system: int, target_component: int = 0) -> bool:
         return target_system in (0, self.config.vehicle_id) and target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1)

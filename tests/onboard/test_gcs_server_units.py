@@ -161,6 +161,23 @@ def test_telemetry_content_and_heartbeat_tracking(rig: Rig) -> None:
     assert ts and ts[0].tc1 == 12_500_000_000 and ts[0].ts1 == 42
 
 
+def test_a_new_peer_is_greeted_with_a_heartbeat_at_once(rig: Rig) -> None:
+    rig.send(rig.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+    rig.run(0.5)  # the first peer had its heartbeat; the next is due in 0.5 s
+    assert [m for m in rig.received() if m.get_type() == "HEARTBEAT"]
+    late = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    late.bind(("127.0.0.1", 0))
+    late.settimeout(0.5)
+    try:
+        late.sendto(rig.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, 8, 0, 0, 0, 3).pack(rig.mav), rig.addr)
+        rig.settle()  # no clock advance: only the greeting can bring a heartbeat now
+        got = rig.dec.parse_buffer(late.recv(4096)) or []
+        while not any(m.get_type() == "HEARTBEAT" for m in got):
+            got += rig.dec.parse_buffer(late.recv(4096)) or []
+    finally:
+        late.close()
+
+
 def test_a_silent_peer_stops_receiving_telemetry(rig: Rig) -> None:
     rig.send(rig.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
     rig.run(9.0)
