@@ -126,6 +126,20 @@ def access_control(mission_name: str, graph: CommunicationGraph, vehicle_id: int
             "policies": policies}
 
 
+PUT_BLOCK_LIMIT_US = 250_000
+"""Longest a blocking (lockstep) put waits for room in one link's queue before zenoh closes that
+transport (µs; zenoh's ``wait_before_close``, 5 s by default).
+
+The queue only fills when the link is dead: in lockstep every listener waits for each step's
+sample before the world advances, so a live link has at most one sample in flight. With the
+default, an agent whose neighbour link was cut stalled 5 s in its put, inside the control loop;
+simlink declared it lost after ``lost_timeout_s`` (2 s) and the vehicle fell (the netns link-cut
+test, tests/e2e/test_netns.py). A quarter second stays well inside the neighbours' wait for this
+agent's sample (``lost_timeout_s / 2``). DROP instead of BLOCK is no way out: measured on these
+machines it loses samples on live links now and then, each a 1 s neighbour wait and a
+nondeterministic step."""
+
+
 def session_config(mission_name: str, team: Team, graph: CommunicationGraph, vehicle_id: int,
                    credentials: AgentCredentials | None, auth: Auth = "mtls", host: str | None = None,
                    lease_ms: int = 2000) -> dict[str, Any]:
@@ -160,7 +174,10 @@ def session_config(mission_name: str, team: Team, graph: CommunicationGraph, veh
         # Not the low-latency unicast transport, although it saves ~25 us of CPU per put: it writes to the
         # link in the caller's thread, and a link cut mid-flight (tests/e2e/test_netns.py) then froze the
         # agents at both ends in their put, i.e. in the control loop (see docs/performance.md).
-        "transport": {"link": {"tx": {"lease": lease_ms}}},
+        "transport": {"link": {"tx": {
+            "lease": lease_ms,
+            "queue": {"congestion_control": {"block": {"wait_before_close": PUT_BLOCK_LIMIT_US}}},
+        }}},
     }
     link = cfg["transport"]["link"]
     if credentials is not None:

@@ -159,8 +159,13 @@ class ConsensusTransport:
     def close(self) -> None:
         """Undeclare everything and close the session (idempotent)."""
         if self._session is not None:
-            self._session.close()
-            self._session = None
+            session, self._session = self._session, None
+            try:
+                session.close()
+            except zenoh.ZError:
+                # zenoh gives up closing a transport whose link is dead ("close operation timed out"):
+                # the session is gone for us either way, and a shutdown must not fail on it
+                pass
 
     def __enter__(self) -> "ConsensusTransport":
         return self.open()

@@ -19,12 +19,14 @@ the pytest fixture always call.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 SUBNET = "10.213.0"
 """The test subnet's first three octets (addresses exist only inside the namespaces made here)."""
@@ -60,6 +62,16 @@ def agent_address(vehicle_id: int) -> str:
 SIM_ADDRESS = f"{SUBNET}.{SIM_OCTET}"
 GCS_ADDRESS = f"{SUBNET}.{GCS_OCTET}"
 
+
+
+def place_on_hosts(path: Path) -> None:
+    """Rewrite the mission file ``path`` for these namespaces: simlink at :data:`SIM_ADDRESS` (``team.host``),
+    each vehicle's agent at :func:`agent_address` (its ``host``)."""
+    text = path.read_text(encoding="utf-8")
+    text = re.sub(r'(?m)^host\s*=.*$', f'host = "{SIM_ADDRESS}"', text, count=1)
+    text = re.sub(r"(?m)^\[\[team\.vehicle\]\]\s*\nid\s*=\s*(\d+)",
+                  lambda m: m.group(0) + f'\nhost = "{agent_address(int(m.group(1)))}"', text)
+    path.write_text(text, encoding="utf-8")
 
 @dataclass
 class Hosts:

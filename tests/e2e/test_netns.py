@@ -35,7 +35,7 @@ from groundstation.planfiles import write_plan
 from groundstation.sitl import SitlLayout, agent_argv, ensure_keys, simlink_argv
 from groundstation.supervisor import ProcessSupervisor
 from onboard.phases import Phase
-from tests.e2e.netns import SIM_ADDRESS, Hosts, agent_address, check_available, namespaces
+from tests.e2e.netns import SIM_ADDRESS, Hosts, agent_address, check_available, namespaces, place_on_hosts
 from tests.onboard._agent_sitl import mission_copy
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
@@ -62,11 +62,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Mission, Path
         pytest.fail(problem)
     tmp = tmp_path_factory.mktemp("netns")
     path = mission_copy(tmp, "case_study.toml", PORT_BASE)
-    text = path.read_text(encoding="utf-8")
-    text = re.sub(r'(?m)^host\s*=.*$', f'host = "{SIM_ADDRESS}"', text, count=1)
-    text = re.sub(r"(?m)^\[\[team\.vehicle\]\]\s*\nid\s*=\s*(\d+)",
-                  lambda m: m.group(0) + f'\nhost = "{agent_address(int(m.group(1)))}"', text)
-    path.write_text(text, encoding="utf-8")
+    place_on_hosts(path)
     mission = load_mission(path)
     assert mission.team.host == SIM_ADDRESS and mission.team.member(3).host == agent_address(3)
     ensure_keys(mission)

@@ -23,7 +23,8 @@ from ffcommon.credentials import generate_zenoh_credentials, load_agent_credenti
 from ffcommon.mission import load_mission
 from ffcommon.reference import ReferenceSample
 from onboard.consensus_wire import Kind, decode_sample, encode_sample
-from onboard.zenoh_security import access_control, agent_keys, agent_zid, dialled_agents, session_config
+from onboard.zenoh_security import (PUT_BLOCK_LIMIT_US, access_control, agent_keys, agent_zid, dialled_agents,
+                                    session_config)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -67,7 +68,10 @@ def test_session_config_shape(mission, keystores):
     assert cfg["connect"]["endpoints"] == ["tls/127.0.0.1:21405"]  # 4 dials 5; 2 dials 4
     tls = cfg["transport"]["link"]["tls"]
     assert tls["enable_mtls"] and tls["verify_name_on_connect"] and cfg["transport"]["link"]["protocols"] == ["tls"]
-    zenoh.Config.from_json5(json.dumps(cfg))  # zenoh 1.10 accepts every key
+    parsed = zenoh.Config.from_json5(json.dumps(cfg))  # zenoh 1.10 accepts every key
+    # a put on a dead link gives up after the cap, not zenoh's 5 s (tests/e2e/test_netns_deadlink.py)
+    assert json.loads(parsed.get_json("transport/link/tx/queue/congestion_control/block/wait_before_close")) \
+        == PUT_BLOCK_LIMIT_US == 250_000
 
 
 def test_access_control_follows_the_graph(mission):
