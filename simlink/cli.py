@@ -70,8 +70,30 @@ class _Terminated(BaseException):
     """SIGTERM arrived (raised from the signal handler so that ``finally`` blocks run)."""
 
 
-def _on_sigterm(signum: int, frame: object) -> None:
-    raise _Terminated()
+@dataclass
+class _StopSignals:
+    """SIGINT / SIGTERM, raised where they land and also remembered.
+
+    Python runs a signal handler at the next bytecode, which may be inside a
+    finalizer that ``gc.collect()`` is running; an exception raised there is
+    printed and dropped, and the run would go on. The run loop therefore also
+    calls :meth:`check` (with its abort check), which raises again.
+    """
+
+    received: int | None = None
+    """The first stop signal received, or None."""
+
+    def handler(self, signum: int, frame: object) -> None:
+        if self.received is None:
+            self.received = signum
+        self.check()
+
+    def check(self) -> None:
+        """Raise the stop exception of a received signal (KeyboardInterrupt or _Terminated)."""
+        if self.received == signal.SIGINT:
+            raise KeyboardInterrupt
+        if self.received == signal.SIGTERM:
+            raise _Terminated()
 
 
 def _child_setup() -> None:  # between fork and exec in the child
@@ -266,8 +288,11 @@ def _line(s: dict) -> str:
     return text
 
 
-def execute(args: argparse.Namespace) -> int:
-    """Run the simulator for parsed arguments (see :func:`main`); returns the exit code."""
+def execute(args: argparse.Namespace, signals: _StopSignals | None = None) -> int:
+    """Run the simulator for parsed arguments (see :func:`main`); returns the exit code.
+
+    ``signals``, when given, is checked with the run's abort check (see :class:`_StopSignals`).
+    """
     mission = load_mission(args.mission)
     _positive("--duration", args.duration)
     _positive("--start-timeout", args.start_timeout)
@@ -313,7 +338,12 @@ def execute(args: argparse.Namespace) -> int:
             if not args.quiet:
                 print(f"simlink: vehicle {ev.vehicle_id} {ev.kind} at sim t = {ev.time_s:.3f} s", file=sys.stderr)
 
-        abort = children.died if args.demo_hover else None
+        died = children.died if args.demo_hover else None
+
+        def abort() -> str | None:
+            if signals is not None:
+                signals.check()
+            return died() if died is not None else None
         cpu_children: list[float | None] = [None]
 
         def on_start() -> None:
@@ -354,9 +384,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point ``simlink``; returns (and exits with) the exit code."""
     args = _parser().parse_args(argv)
     in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main_thread else None
+    signals = _StopSignals() if in_main_thread else None
+    previous = {}
+    if signals is not None:
+        previous = {sig: signal.signal(sig, signals.handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return execute(args)
+        return execute(args, signals)
     except MissionError as exc:
         print(f"simlink: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -382,8 +415,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"simlink: {exc}", file=sys.stderr)
         return 1
     finally:
-        if in_main_thread:
-            signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":
