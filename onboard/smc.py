@@ -50,6 +50,9 @@ from onboard.filters import filter_step
 from onboard.flatness import _mv3, _norm, accelerations_from_snap, attitude_from_thrust_yaw, rates_from_jerk
 from onboard.indi import allocate, attitude_error, predict_pose
 
+IDLE_THRUST_FRACTION: float = 0.5
+"""Below this fraction of the weight the measured rotor thrust at :meth:`SmcController.reset` is taken for
+idling rotors on the ground, and the dynamic extension starts from the weight instead."""
 JERK_COMMAND_LIMIT_M_S3: float = 80.0
 """Anti-windup bound on ‖j_c‖ (m/s³); the roulette needs ≤ 41."""
 
@@ -219,13 +222,21 @@ class SmcController(TrackingControllerBase):
         self._t_c, self._j_c, self._s = self._ext[0], self._ext[1], self._ext[2]
 
     def reset(self, measurement: Measurement) -> None:
-        """Initialise filters and the dynamic extension (t_c from the measured rotor thrust, j_c = 0)."""
+        """Initialise filters and the dynamic extension: j_c = 0, and t_c along the body z axis with the
+        measured rotor thrust, or with the weight when the rotors idle (less than half the weight).
+
+        Idle rotors mean a vehicle on the ground about to take off. Started from the idle thrust, the
+        integrator had to wind up against the ground (the rotors' spin-up reads as jerk while the vehicle
+        cannot move), the vehicle shot up at lift-off, the thrust fell to its minimum and the residual
+        horizontal thrust tipped it over. In flight the measured thrust is kept as it is.
+        """
         rot, a, gyro, rotor = self._reset_inputs(measurement)
         u = np.zeros(10)
         u[0:3] = a
         u[3:6] = gyro
         u[6:10] = rotor
-        self._t_c[:] = -(self.vehicle.thrust_coefficient * float(rotor @ rotor) / self.vehicle.mass_kg) * rot[:, 2]
+        measured = self.vehicle.thrust_coefficient * float(rotor @ rotor) / self.vehicle.mass_kg
+        self._t_c[:] = -(measured if measured >= IDLE_THRUST_FRACTION * GRAVITY_M_S2 else GRAVITY_M_S2) * rot[:, 2]
         self._j_c[:] = 0.0
         self._finish_reset(u, rotor)
 
