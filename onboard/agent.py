@@ -370,8 +370,10 @@ class Agent:
     def close(self) -> None:
         """Save the log and release sockets and the zenoh session."""
         if self.transport is not None:
+            heard = ", ".join(f"{j} at t = {t:.3f} s" for j, t in sorted(self.transport.heard_at().items()))
             print(f"agent {self.vehicle_id}: {self.step_index + 1} control periods, "
-                  f"{self.neighbour_timeouts} neighbour wait time-outs", flush=True)
+                  f"{self.neighbour_timeouts} neighbour wait time-outs"
+                  + (f", last sample heard from {heard}" if heard else ""), flush=True)
         if self.options.log_dir is not None:
             self.log.save(self.options.log_dir / f"agent_{self.vehicle_id}.npz")
         if self.transport is not None:

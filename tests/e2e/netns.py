@@ -149,6 +149,12 @@ class Hosts:
         _ip("-n", self.agent(a), "link", "set", "dev", f"z{b}", "down")
         _ip("-n", self.agent(b), "link", "set", "dev", f"z{a}", "down")
 
+    def heal(self, a: int, b: int) -> None:
+        """Bring the agent–agent link a–b back up at both ends, with its routes (they went with the link)."""
+        for x, y in ((a, b), (b, a)):
+            _ip("-n", self.agent(x), "link", "set", "dev", f"z{y}", "up")
+            _ip("-n", self.agent(x), "route", "replace", f"{agent_address(y)}/32", "dev", f"z{y}")
+
     def cut_gcs(self) -> None:
         """Take every agent–GCS link down (GCS side)."""
         for v in self.agents:

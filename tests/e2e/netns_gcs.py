@@ -9,8 +9,8 @@ at a given vehicle time:
 - prints ``SCHEDULED`` and waits for a line (the test starts the simulator);
 - with ``--fault``: once the leader's mission phase has run ``--fault-after``
   vehicle seconds, prints ``FAULT <vehicle time>`` and waits for a line;
-  ``impair`` then prints ``HEAL <vehicle time>`` after ``--window`` vehicle
-  seconds; ``gcs`` sets FS_GCS_ACTION first, goes silent for FS_GCS_TIMEOUT + 2
+  ``impair`` and ``flap`` then print ``HEAL <vehicle time>`` after ``--window``
+  vehicle seconds; ``gcs`` sets FS_GCS_ACTION first, goes silent for FS_GCS_TIMEOUT + 2
   wall seconds, prints ``HEAL`` and reconnects; ``kill VID`` stops watching
   that vehicle;
 - writes the flight times and what it saw to ``--out`` (JSON) and exits 0,
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plan", required=True, type=Path)
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--tlogs", type=Path, default=None)
-    ap.add_argument("--fault", choices=("none", "impair", "cut", "gcs", "kill"), default="none")
+    ap.add_argument("--fault", choices=("none", "impair", "cut", "flap", "gcs", "kill"), default="none")
     ap.add_argument("--fault-after", type=float, default=6.0, help="vehicle seconds into the mission phase")
     ap.add_argument("--window", type=float, default=1.0, help="impair: vehicle seconds of impairment")
     ap.add_argument("--kill", type=int, default=0, help="kill: the vehicle that is killed")
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
             seen["fault_wall_time"] = time.time()
             _line(f"FAULT {seen['fault_vehicle_time_s']:.3f}")
             _await_go()
-            if args.fault == "impair":
+            if args.fault in ("impair", "flap"):
                 _fresh(mc)
                 t0, w0 = mc.vehicle_time_s(), time.monotonic()
                 mc._wait(lambda: mc.vehicle_time_s() >= t0 + args.window, 600, "impairment", mc._describe)

@@ -5,7 +5,8 @@ started through their real command lines under ``ip netns exec``; the GCS
 side is ``tests/e2e/netns_gcs.py`` (``groundstation.mission_control``, as
 ``gcs run``). Cases: clean; (a) 50 ms delay + 10 % loss on every agent–agent
 link; (b) the follower–follower link 4–5 cut; (c) every GCS link cut with
-FS_GCS_ACTION = 1 (hold); (d) follower 5 killed. The figures of each case go
+FS_GCS_ACTION = 1 (hold); (d) follower 5 killed; (e) the 4–5 link down for 8 vehicle
+seconds, then up again. The figures of each case go
 to ``<tmp>/<case>/figures.json`` and are printed. Ports 29000-29999, subnet
 10.213.0.0/16 inside the namespaces only. Topology and outcomes:
 ``docs/multihost.md``.
@@ -79,6 +80,8 @@ class Flight:
     gcs: dict
     times: FlightTimes
     wall_s: float
+    heal_vehicle_time_s: float = math.nan
+    """Vehicle time at which the driver announced the heal (NaN without one)."""
 
 
 def _expect(proc: subprocess.Popen, word: str, timeout_s: float, sup: ProcessSupervisor,
@@ -108,11 +111,12 @@ def _tails(sup: ProcessSupervisor) -> str:
 
 def _fly(setup: tuple[Path, Mission, Path], name: str, fault: str = "none",
          on_fault=lambda hosts, sup: None, on_heal=lambda hosts, sup: None,
-         allowed: tuple[str, ...] = ()) -> Flight:
+         allowed: tuple[str, ...] = (), window_s: float = IMPAIR_WINDOW_S) -> Flight:
     path, mission, plan = setup
     layout = SitlLayout(plan.parent / name)
     graph_links = [(a, b) for a, b in mission.graph.edges]
     wall0 = time.monotonic()
+    heals: list[str] = []
     with namespaces(mission.team.ids, graph_links, prefix=f"ff{os.getpid() % 10000}{name[:4]}-") as hosts, \
             ProcessSupervisor(layout.process_logs_dir) as sup:
         for v in mission.team.ids:
@@ -120,7 +124,7 @@ def _fly(setup: tuple[Path, Mission, Path], name: str, fault: str = "none",
         out = layout.run_dir / "gcs.json"
         argv = [sys.executable, "-m", "tests.e2e.netns_gcs", "--mission", str(path), "--plan", str(plan),
                 "--out", str(out), "--tlogs", str(layout.run_dir / "tlogs"), "--fault", fault,
-                "--fault-after", f"{FAULT_AFTER_S:g}", "--window", f"{IMPAIR_WINDOW_S:g}", "--kill", str(KILLED)]
+                "--fault-after", f"{FAULT_AFTER_S:g}", "--window", f"{window_s:g}", "--kill", str(KILLED)]
         driver_log = (layout.run_dir / "gcs.log").open("w", encoding="utf-8")
         driver = subprocess.Popen(hosts.exec_argv(hosts.gcs, argv), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                   stderr=driver_log, text=True, cwd=Path(__file__).resolve().parents[2])
@@ -137,8 +141,9 @@ def _fly(setup: tuple[Path, Mission, Path], name: str, fault: str = "none",
                 on_fault(hosts, sup)
                 driver.stdin.write("ok\n")
                 driver.stdin.flush()
-                if fault in ("impair", "gcs"):
-                    _expect(driver, "HEAL", 300, sup, allowed)
+                if fault in ("impair", "flap", "gcs"):
+                    heal_line = _expect(driver, "HEAL", 300, sup, allowed)
+                    heals.append(heal_line)
                     on_heal(hosts, sup)
                     driver.stdin.write("ok\n")
                     driver.stdin.flush()
@@ -152,7 +157,8 @@ def _fly(setup: tuple[Path, Mission, Path], name: str, fault: str = "none",
             driver_log.close()
     gcs = json.loads(out.read_text(encoding="utf-8"))
     times = FlightTimes(**{k: v for k, v in gcs["times"].items() if k != "uploads"})
-    return Flight(layout, gcs, times, time.monotonic() - wall0)
+    heal_s = float(heals[0].split()[1]) if heals and len(heals[0].split()) > 1 else math.nan
+    return Flight(layout, gcs, times, time.monotonic() - wall0, heal_s)
 
 
 def _figures(mission: Mission, flight: Flight, alive: tuple[int, ...], until_s: float = math.inf) -> dict:
@@ -284,6 +290,37 @@ def test_follower_link_cut_keeps_the_formation(setup) -> None:
     assert figures["lost_vehicles"] == []
     waits = figures["neighbour_wait_timeouts"]
     assert waits.get(f"agent-{CUT[0]}", 0) >= 1 and waits.get(f"agent-{CUT[1]}", 0) >= 1, waits  # they noticed
+
+
+FLAP_WINDOW_S = 8.0
+"""Vehicle seconds the 4–5 link stays down in the flap case: past the observer's neighbour time-out and
+the transport's 2 s wall-clock lease (it took 6.9–8.1 wall seconds here), so zenoh has to dial again."""
+
+
+def _last_heard(layout: SitlLayout, vid: int) -> dict[int, float]:
+    """Vehicle time of the last sample agent ``vid`` heard from each neighbour (from its exit line)."""
+    text = (layout.process_logs_dir / f"agent-{vid}.log").read_text(encoding="utf-8", errors="replace")
+    found = re.findall(r"last sample heard from (.*)", text)
+    assert found, f"agent {vid} printed no 'last sample heard' line"
+    return {int(j): float(t) for j, t in re.findall(r"(\d+) at t = ([0-9.]+) s", found[-1])}
+
+
+def test_follower_link_flap_recovers(setup) -> None:
+    _, mission, _ = setup
+    flight = _fly(setup, "flap", "flap", on_fault=lambda h, s: h.cut(*CUT), on_heal=lambda h, s: h.heal(*CUT),
+                  window_s=FLAP_WINDOW_S)
+    figures = _figures(mission, flight, mission.team.ids)
+    heard = {v: _last_heard(flight.layout, v) for v in CUT}
+    figures.update(flap=list(CUT), down_vehicle_s=FLAP_WINDOW_S, heal_vehicle_time_s=flight.heal_vehicle_time_s,
+                   last_heard={str(v): h for v, h in heard.items()})
+    figures["phases"] = _no_failsafe(flight.layout, mission.team.ids)
+    _record(flight, "flap", figures)
+    _kept(mission, figures, mission.team.ids)
+    assert figures["lost_vehicles"] == []
+    a, b = CUT
+    # after the heal they hear each other again, until the end of the flight
+    assert heard[a][b] > flight.heal_vehicle_time_s + 1.0 and heard[b][a] > flight.heal_vehicle_time_s + 1.0, heard
+    assert heard[a][b] >= flight.times.mission_end_s and heard[b][a] >= flight.times.mission_end_s, heard
 
 
 def test_gcs_link_cut_triggers_the_configured_failsafe(setup) -> None:
