@@ -47,6 +47,17 @@ def check_available() -> str | None:
     return None
 
 
+def require_namespaces() -> None:
+    """In a test: skip when namespaces cannot be made and ``FF_SKIP_NETNS=1`` says so; otherwise fail, saying why."""
+    import pytest
+
+    problem = check_available()
+    if problem is not None:
+        if os.environ.get("FF_SKIP_NETNS") == "1":
+            pytest.skip(f"FF_SKIP_NETNS=1: {problem}")
+        pytest.fail(problem)
+
+
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     proc = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10)
     if check and proc.returncode != 0:

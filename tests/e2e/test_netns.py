@@ -36,7 +36,7 @@ from groundstation.planfiles import write_plan
 from groundstation.sitl import SitlLayout, agent_argv, ensure_keys, simlink_argv
 from groundstation.supervisor import ProcessSupervisor
 from onboard.phases import Phase
-from tests.e2e.netns import SIM_ADDRESS, Hosts, agent_address, check_available, namespaces, place_on_hosts
+from tests.e2e.netns import SIM_ADDRESS, Hosts, agent_address, namespaces, place_on_hosts, require_namespaces
 from tests.onboard._agent_sitl import mission_copy
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
@@ -56,11 +56,7 @@ CUT = (4, 5)
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Mission, Path]:
-    problem = check_available()
-    if problem is not None:
-        if os.environ.get("FF_SKIP_NETNS") == "1":
-            pytest.skip(f"FF_SKIP_NETNS=1: {problem}")
-        pytest.fail(problem)
+    require_namespaces()
     tmp = tmp_path_factory.mktemp("netns")
     path = mission_copy(tmp, "case_study.toml", PORT_BASE)
     place_on_hosts(path)

@@ -24,7 +24,7 @@ import pytest
 from ffcommon.mission import load_mission
 from groundstation.sitl import ensure_keys
 from onboard.zenoh_security import PUT_BLOCK_LIMIT_US
-from tests.e2e.netns import check_available, namespaces, place_on_hosts
+from tests.e2e.netns import namespaces, place_on_hosts, require_namespaces
 from tests.onboard._agent_sitl import mission_copy
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]
@@ -48,11 +48,7 @@ def _read(proc: subprocess.Popen, timeout_s: float) -> str:
 
 
 def test_put_on_a_cut_link_returns_within_the_block_limit(tmp_path: Path) -> None:
-    problem = check_available()
-    if problem is not None:
-        if os.environ.get("FF_SKIP_NETNS") == "1":
-            pytest.skip(f"FF_SKIP_NETNS=1: {problem}")
-        pytest.fail(problem)
+    require_namespaces()
     path = mission_copy(tmp_path, "case_study.toml", 29600)
     place_on_hosts(path)
     mission = load_mission(path)

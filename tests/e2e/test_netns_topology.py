@@ -12,8 +12,8 @@ import time
 
 import pytest
 
-from tests.e2e.netns import (GCS_ADDRESS, SIM_ADDRESS, NetnsUnavailable, agent_address, check_available,
-                             graph_links, namespaces)
+from tests.e2e.netns import (GCS_ADDRESS, SIM_ADDRESS, NetnsUnavailable, agent_address, graph_links, namespaces,
+                             require_namespaces)
 
 pytestmark = pytest.mark.netns
 
@@ -44,11 +44,7 @@ except OSError as exc:
 
 @pytest.fixture(scope="module", autouse=True)
 def _root() -> None:
-    problem = check_available()
-    if problem is not None:
-        if os.environ.get("FF_SKIP_NETNS") == "1":
-            pytest.skip(f"FF_SKIP_NETNS=1: {problem}")
-        pytest.fail(problem)
+    require_namespaces()
 
 
 def _probe(argv_prefix: list[str], address: str) -> float | None:
