@@ -14,9 +14,9 @@ The session configuration caps it at ``PUT_BLOCK_LIMIT_US``.
 from __future__ import annotations
 
 import os
+import select
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -36,15 +36,13 @@ PUTS = 20_000
 
 
 def _read(proc: subprocess.Popen, timeout_s: float) -> str:
-    deadline = time.monotonic() + timeout_s
+    """The peer's next line; fails after ``timeout_s`` of silence or when it exits."""
     assert proc.stdout is not None
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if line:
-            return line.strip()
-        if proc.poll() is not None:
-            break
-    raise AssertionError(f"peer said nothing within {timeout_s:g} s (exit {proc.poll()})")
+    ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    line = proc.stdout.readline() if ready else ""
+    if not line:
+        raise AssertionError(f"peer said nothing within {timeout_s:g} s (exit {proc.poll()})")
+    return line.strip()
 
 
 def test_put_on_a_cut_link_returns_within_the_block_limit(tmp_path: Path) -> None:
