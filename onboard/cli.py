@@ -15,7 +15,6 @@ from pathlib import Path
 import click
 
 from ffcommon.affinity import parse_cpu_list, pin_process
-
 from ffcommon.errors import FormflightError
 from ffcommon.mission import load_mission
 from onboard.errors import AgentError

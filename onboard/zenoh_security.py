@@ -173,7 +173,8 @@ def session_config(mission_name: str, team: Team, graph: CommunicationGraph, veh
         "access_control": access_control(mission_name, graph, vehicle_id, auth),
         # Not the low-latency unicast transport, although it saves ~25 us of CPU per put: it writes to the
         # link in the caller's thread, and a link cut mid-flight (tests/e2e/test_netns.py) then froze the
-        # agents at both ends in their put, i.e. in the control loop (see docs/performance.md).
+        # agents at both ends in their put, i.e. in the control loop: the dead-link block that
+        # PUT_BLOCK_LIMIT_US caps for the queued transport; whether the cap holds there is untested.
         "transport": {"link": {"tx": {
             "lease": lease_ms,
             "queue": {"congestion_control": {"block": {"wait_before_close": PUT_BLOCK_LIMIT_US}}},

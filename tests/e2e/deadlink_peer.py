@@ -34,9 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     mission = load_mission(args.mission)
     creds = load_agent_credentials(mission.security.keystore, args.id)
-    clock = {"t": 0.0}
     transport = ConsensusTransport(mission.name, mission.team, mission.graph, args.id, creds,
-                                   lambda: clock["t"], max_age_s=1e9, reliable=True)
+                                   lambda: 0.0, max_age_s=1e9, reliable=True)
     with transport:
         if not transport.wait_connected(args.peers, 30.0):
             print(f"NOT CONNECTED ({transport.connected_peers()} of {args.peers} peers)", flush=True)
