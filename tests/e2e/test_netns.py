@@ -112,7 +112,7 @@ def _fly(setup: tuple[Path, Mission, Path], name: str, fault: str = "none",
     layout = SitlLayout(plan.parent / name)
     graph_links = [(a, b) for a, b in mission.graph.edges]
     wall0 = time.monotonic()
-    heals: list[str] = []
+    heal_s = math.nan
     with namespaces(mission.team.ids, graph_links, prefix=f"ff{os.getpid() % 10000}{name[:4]}-") as hosts, \
             ProcessSupervisor(layout.process_logs_dir) as sup:
         for v in mission.team.ids:
@@ -138,8 +138,8 @@ def _fly(setup: tuple[Path, Mission, Path], name: str, fault: str = "none",
                 driver.stdin.write("ok\n")
                 driver.stdin.flush()
                 if fault in ("impair", "flap", "gcs"):
-                    heal_line = _expect(driver, "HEAL", 300, sup, allowed)
-                    heals.append(heal_line)
+                    heal = _expect(driver, "HEAL", 300, sup, allowed).split()
+                    heal_s = float(heal[1]) if len(heal) > 1 else math.nan  # "HEAL <vehicle time>" or "HEAL"
                     on_heal(hosts, sup)
                     driver.stdin.write("ok\n")
                     driver.stdin.flush()
@@ -153,7 +153,6 @@ def _fly(setup: tuple[Path, Mission, Path], name: str, fault: str = "none",
             driver_log.close()
     gcs = json.loads(out.read_text(encoding="utf-8"))
     times = FlightTimes(**{k: v for k, v in gcs["times"].items() if k != "uploads"})
-    heal_s = float(heals[0].split()[1]) if heals and len(heals[0].split()) > 1 else math.nan
     return Flight(layout, gcs, times, time.monotonic() - wall0, heal_s)
 
 

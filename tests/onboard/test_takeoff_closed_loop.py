@@ -30,7 +30,8 @@ def test_takeoff_from_the_ground_climbs_to_altitude_and_holds(controller: str) -
     world = World(mission, (v,), seed=mission.sim.seed)
     core = FlightCore(mission, v, default_failsafe(mission), controller)
     assert core.phases.schedule_takeoff(0.0, TAKEOFF_AT_S, mission.takeoff.altitude_m).accepted
-    start = world.state_array()[0, 0:3].copy()
+    start = world.state_array()[0, 0:3]
+    target = np.array([start[0], start[1], -mission.takeoff.altitude_m])
     hold_from = TAKEOFF_AT_S + mission.takeoff.climb_time_s + mission.takeoff.settle_time_s
     end = hold_from + 3.0
     worst_climb = worst_hold = 0.0
@@ -41,7 +42,6 @@ def test_takeoff_from_the_ground_climbs_to_altitude_and_holds(controller: str) -
         if world.time_s < hold_from:
             worst_climb = max(worst_climb, float(-p[2]))  # never far above the take-off altitude
         else:
-            target = np.array([start[0], start[1], -mission.takeoff.altitude_m])
             worst_hold = max(worst_hold, float(np.linalg.norm(p - target)))
     assert core.phases.phase == Phase.HOVER
     assert worst_climb < mission.takeoff.altitude_m + 0.3, worst_climb
