@@ -10,9 +10,11 @@ located in time.
 
 Checks (per vehicle, per segment):
 
-* obstacles: ``max_f (n_f·p − s_f − Σ_a |n_fa| h_a) ≥ margin`` with ``h`` the
-  checked box (the vehicle box in the formation phase, the whole-formation
-  box + tracking-error bound in the mission phase);
+* obstacles: ``max_f (n_f·p − c_f) ≥ margin`` over the facets ``(n_f, c_f)``
+  of the obstacle grown exactly by the checked box (the Minkowski sum with
+  its bevel planes, :mod:`minkowski`; the vehicle box in the formation
+  phase, the whole formation's box + tracking-error bound around the leader
+  in the mission phase);
 * pairs: ``max_a (|p_ia − p_ja| − d_a) ≥ 0``;
 * workspace: every coordinate within the bounds;
 * thrust: ``T_min ≤ m‖p̈ − g e_z‖ ≤ T_max`` (four rotors at ω_min, ω_max);
@@ -67,7 +69,8 @@ class Certificate:
     passed: bool
     """True when every check is proven over the whole time interval."""
     min_obstacle_clearance_m: float
-    """Lower bound of the gap (m) between the checked box and any obstacle (per-face distance); must be ≥ the margin."""
+    """Lower bound of the gap (m) between the checked box and any obstacle, measured beyond the facets of their exact
+    Minkowski sum (the Euclidean gap wherever a facet is nearest, a lower bound of it elsewhere); must be ≥ the margin."""
     min_pair_separation_m: float
     """Lower bound of ``min ‖p_i − p_j‖_∞`` over time and pairs (m); inf for a lone vehicle."""
     min_pair_margin_m: float
@@ -200,7 +203,6 @@ def certify(problem: PlanningProblem, trajectories: Sequence[PiecewisePolynomial
     ids = [t.vehicle_id for t in problem.tasks]
     violations: list[Violation] = []
     breaks = np.concatenate([[0.0], np.cumsum(problem.durations_s)])
-    h = problem.box_half_extent_m
 
     def interval(k: int, worst: tuple[float, float]) -> tuple[float, float]:
         return (float(breaks[k] + worst[0] * problem.durations_s[k]), float(breaks[k] + worst[1] * problem.durations_s[k]))
@@ -216,10 +218,9 @@ def certify(problem: PlanningProblem, trajectories: Sequence[PiecewisePolynomial
 
     clearance = np.inf
     for o, obs in enumerate(problem.obstacles):
-        inflation = np.abs(obs.normals) @ h
         for v, c in enumerate(coeffs):
             for k in range(problem.n_segments):
-                q = obs.normals @ c[k, :3] - (obs.offsets_m + inflation)[:, None]
+                q = obs.normals @ c[k, :3] - obs.box_offsets_m[:, None]
                 res = minimise([q], _max_of_polys, tol, pieces0, threshold=problem.margin_m)
                 clearance = min(clearance, res.lower)
                 if res.lower < problem.margin_m:

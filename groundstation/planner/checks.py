@@ -8,6 +8,7 @@ from ffcommon.frames import GRAVITY_M_S2
 from ffcommon.mission import Obstacle
 from groundstation.planner.errors import (FormationSeparationError, PlanInfeasibleError, ThrustLimitError,
                                           WaypointInObstacleError)
+from groundstation.planner.minkowski import Box, configuration_obstacle
 from groundstation.planner.model import ObstacleSpec, PlanningProblem
 
 
@@ -24,18 +25,28 @@ def unwrap_yaw(values: np.ndarray) -> np.ndarray:
     return out
 
 
-def grow_obstacles(obstacles: tuple[Obstacle, ...], box_half_extent_m: np.ndarray, margin_m: float) -> tuple[ObstacleSpec, ...]:
-    """Grow every face by the box's support ``Σ_a |n_a| h_a`` plus the margin (a superset of the Minkowski sum)."""
+def grow_obstacles(obstacles: tuple[Obstacle, ...], box: Box, margin_m: float) -> tuple[ObstacleSpec, ...]:
+    """Each obstacle grown exactly by the checked box (Minkowski sum with bevels), then by the margin per facet.
+
+    Parameters
+    ----------
+    obstacles
+        The mission's convex obstacles.
+    box
+        Space the checked body occupies around the planned point.
+    margin_m
+        Safety distance kept beyond every facet of the box-grown obstacle (m).
+    """
     out = []
     for o in obstacles:
-        grown = o.offsets + np.abs(o.normals) @ box_half_extent_m + margin_m
-        out.append(ObstacleSpec(o.name, o.normals.copy(), o.offsets.copy(), grown))
+        c = configuration_obstacle(o.vertices, o.normals, o.offsets, box)
+        out.append(ObstacleSpec(o.name, c.normals, c.offsets_m, c.offsets_m + margin_m, c.n_faces))
     return tuple(out)
 
 
 def check_points_clear(problem: PlanningProblem, points: list[tuple[str, np.ndarray]]) -> None:
     """Raise :class:`WaypointInObstacleError` for the first fixed point inside a grown obstacle."""
-    h = problem.box_half_extent_m + problem.margin_m
+    h = problem.box.half_extent_m + problem.margin_m
     for where, p in points:
         for obs in problem.obstacles:
             if np.all(obs.normals @ p <= obs.grown_offsets_m + 1e-9):

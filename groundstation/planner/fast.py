@@ -386,7 +386,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
         corridor = ""
         if grid is not None and grid.missing:
             a, b = grid.missing[0]
-            corridor = (f"; no corridor for the checked box (half extents {list(map(float, problem.box_half_extent_m))} m "
+            corridor = (f"; no corridor for the checked box (half extents {list(map(float, problem.box.half_extent_m))} m "
                         f"+ margin) from {list(a)} to {list(b)} on a {grid.resolution_m:g} m grid")
         raise PlanInfeasibleError("fast mode found no collision-free choice of faces/axes "
                                   f"({'; '.join(log)}){corridor}; try exact mode, more time, or a wider obstacle gap")

@@ -8,6 +8,7 @@ from ffcommon.mission import Mission
 from groundstation.planner.checks import (check_points_clear, check_points_in_workspace, check_separated,
                                           check_thrust_time, grow_obstacles, unwrap_yaw)
 from groundstation.planner.driver import solve_problem
+from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from groundstation.planner.plan import Plan
 
@@ -47,11 +48,11 @@ def formation_problem(mission: Mission) -> PlanningProblem:
         tasks.append(VehicleTask(member.id, weight, pos, unwrap_yaw(yaw)))
         starts.append(start)
         ends.append(end)
-    h = mission.vehicle.body_half_extent_m.copy()
+    box = Box.centred(mission.vehicle.body_half_extent_m)
     problem = PlanningProblem(
         phase="formation", durations_s=durations, order=pl.order, pieces_per_segment=pl.samples_per_interval,
-        tasks=tuple(tasks), obstacles=grow_obstacles(mission.obstacles, h, pl.obstacle_margin_m),
-        box_half_extent_m=h, margin_m=pl.obstacle_margin_m, separation_m=pl.vehicle_separation_m.copy(),
+        tasks=tuple(tasks), obstacles=grow_obstacles(mission.obstacles, box, pl.obstacle_margin_m),
+        box=box, margin_m=pl.obstacle_margin_m, separation_m=pl.vehicle_separation_m.copy(),
         workspace_min_m=pl.workspace_min_m.copy(), workspace_max_m=pl.workspace_max_m.copy(),
         position_weight=pl.position_weight, yaw_weight=pl.yaw_weight, vehicle=mission.vehicle)
     ids = [t.vehicle_id for t in tasks]

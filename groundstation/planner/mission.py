@@ -9,6 +9,7 @@ from groundstation.planner.checks import (check_points_clear, check_points_in_wo
                                           grow_obstacles, unwrap_yaw)
 from groundstation.planner.driver import solve_problem
 from groundstation.planner.errors import PlanInfeasibleError
+from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from groundstation.planner.plan import Plan
 
@@ -51,12 +52,12 @@ def mission_problem(mission: Mission) -> PlanningProblem:
         yaw[b] = w.yaw_rad
     leader = mission.team.leader
     offs = np.array([m.formation_offset_m for m in mission.team.members])
-    h = formation_box_half_extent(mission)
+    box = Box.centred(formation_box_half_extent(mission))
     problem = PlanningProblem(
         phase="mission", durations_s=durations, order=pl.order, pieces_per_segment=pl.samples_per_interval,
         tasks=(VehicleTask(leader, 1.0, pos, unwrap_yaw(yaw)),),
-        obstacles=grow_obstacles(mission.obstacles, h, pl.obstacle_margin_m),
-        box_half_extent_m=h, margin_m=pl.obstacle_margin_m, separation_m=pl.vehicle_separation_m.copy(),
+        obstacles=grow_obstacles(mission.obstacles, box, pl.obstacle_margin_m),
+        box=box, margin_m=pl.obstacle_margin_m, separation_m=pl.vehicle_separation_m.copy(),
         workspace_min_m=pl.workspace_min_m - np.min(offs, axis=0),
         workspace_max_m=pl.workspace_max_m - np.max(offs, axis=0),
         position_weight=pl.position_weight, yaw_weight=pl.yaw_weight, vehicle=mission.vehicle, offsets_m=offs)

@@ -29,6 +29,7 @@ import scipy.sparse as sp
 
 from ffcommon.mission import VehicleParams
 from groundstation.planner import bernstein
+from groundstation.planner.minkowski import Box
 
 AXES = 3
 """Position axes x, y, z."""
@@ -66,16 +67,25 @@ class VehicleTask:
 
 @dataclass(frozen=True)
 class ObstacleSpec:
-    """A convex polytope grown by the checked box (conservatively: per face by ``Σ_a |n_a| h_a``)."""
+    """An obstacle as the planner sees it: the exact set of planned points at which the checked box touches it.
+
+    That set is the Minkowski sum of the obstacle and the reflected box
+    (:func:`groundstation.planner.minkowski.configuration_obstacle`): the
+    obstacle's faces pushed out by the box's support, plus the bevel planes
+    at its corners and edges. Every facet is one option of the obstacle's
+    disjunctions; the margin is kept beyond each facet.
+    """
 
     name: str
     """Obstacle name from the mission."""
     normals: np.ndarray
-    """Outward unit face normals, NED, shape (F, 3)."""
-    offsets_m: np.ndarray
-    """Face offsets of the bare obstacle (m), shape (F,)."""
+    """Outward unit facet normals, NED, shape (F, 3): the obstacle's own faces first, then the bevel planes."""
+    box_offsets_m: np.ndarray
+    """Facet offsets of the box-grown obstacle (m), shape (F,): the box touches the obstacle iff ``normals @ p ≤ box_offsets_m``."""
     grown_offsets_m: np.ndarray
-    """Face offsets after growing by the box and the margin (m), shape (F,); outside a face means ``n·p > grown``."""
+    """``box_offsets_m`` + the margin (m), shape (F,); outside a facet means ``n·p > grown``."""
+    n_faces: int
+    """How many leading facets are the obstacle's own faces (the rest are bevels)."""
 
 
 @dataclass(frozen=True)
@@ -115,11 +125,12 @@ class PlanningProblem:
     tasks: tuple[VehicleTask, ...]
     """One per planned vehicle."""
     obstacles: tuple[ObstacleSpec, ...]
-    """Obstacles, grown for ``box_half_extent_m`` + ``margin_m``."""
-    box_half_extent_m: np.ndarray
-    """Half extents (m) of the world-aligned box around the planned point that must avoid obstacles."""
+    """Obstacles, grown exactly for ``box`` and then by ``margin_m`` beyond every facet."""
+    box: Box
+    """World-aligned box, relative to the planned point, that must avoid obstacles (vehicle box in the
+    formation phase; the whole formation around the leader, plus the tracking bound, in the mission phase)."""
     margin_m: float
-    """Obstacle safety envelope (m) beyond the box."""
+    """Obstacle safety distance (m) beyond the box."""
     separation_m: np.ndarray
     """Per-axis centre-to-centre separation between planned vehicles (m), shape (3,)."""
     workspace_min_m: np.ndarray

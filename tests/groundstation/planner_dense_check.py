@@ -2,8 +2,11 @@
 
 It shares nothing with the planner's certificate: it converts the Bernstein
 coefficients with ffcommon's monomial matrix, evaluates with numpy's
-polynomial evaluation, works from the mission's raw obstacles, and gets body
-rates by differencing rotation matrices built from the flat outputs.
+polynomial evaluation, measures obstacle clearance from the mission's raw
+obstacles with the simulator's separating-axis test
+(:func:`simlink.collision.separating_axes`: box against polytope, exact for
+any convex obstacle), and gets body rates by differencing rotation matrices
+built from the flat outputs.
 """
 
 from __future__ import annotations
@@ -13,8 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ffcommon.frames import GRAVITY_M_S2
-from ffcommon.mission import Mission
+from ffcommon.mission import Mission, Obstacle
 from ffcommon.polynomial import PiecewisePolynomial, bernstein_to_monomial_matrix
+from simlink.collision import separating_axes
 
 STEP_S = 1e-3
 
@@ -40,6 +44,19 @@ def dense(traj: PiecewisePolynomial, step_s: float = STEP_S) -> tuple[np.ndarray
     return t, out
 
 
+def box_clearance(obstacle: Obstacle, centres: np.ndarray, half_extent: np.ndarray) -> np.ndarray:
+    """Separating-axis gap (m) between each box ``centre ± half_extent`` and ``obstacle``: > 0 clear, ≤ 0 overlap.
+
+    A lower bound of the Euclidean distance between box and obstacle, equal to it where a face of their
+    Minkowski sum is nearest.
+    """
+    axes = separating_axes(obstacle)
+    proj = obstacle.vertices @ axes.T
+    c = np.atleast_2d(centres) @ axes.T
+    r = np.abs(axes) @ np.asarray(half_extent, dtype=float)
+    return np.max(np.maximum(c - r - proj.max(axis=0), proj.min(axis=0) - c - r), axis=1)
+
+
 @dataclass(frozen=True)
 class DenseReport:
     """Worst values over the 1 ms grid."""
@@ -57,14 +74,11 @@ class DenseReport:
 def check_plan(mission: Mission, plan) -> DenseReport:  # noqa: ANN001 — a groundstation.planner.Plan
     """Evaluate every vehicle of ``plan`` at 1 ms and return the worst values."""
     prob = plan.problem
-    h = prob.box_half_extent_m
     series = {vid: dense(tr) for vid, tr in plan.trajectories.items()}
     clearance = np.inf
     for obs in mission.obstacles:
-        inflation = np.abs(obs.normals) @ h
         for _, (t, d) in series.items():
-            p = d[:, 0, :3]
-            gap = np.max(p @ obs.normals.T - obs.offsets - inflation, axis=1)
+            gap = box_clearance(obs, d[:, 0, :3] + prob.box.center_m, prob.box.half_extent_m)
             clearance = min(clearance, float(np.min(gap)))
     ids = list(series)
     margin = np.inf

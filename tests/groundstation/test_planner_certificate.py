@@ -12,6 +12,7 @@ from ffcommon.mission import Obstacle, load_mission
 from ffcommon.polynomial import PiecewisePolynomial
 from groundstation.planner.certificate import certify
 from groundstation.planner.checks import grow_obstacles
+from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from tests.groundstation.planner_dense_check import dense
 
@@ -32,7 +33,7 @@ def box(name: str, lo: list[float], hi: list[float]) -> Obstacle:
 def problem(vehicle, n_vehicles: int, obstacles: tuple[Obstacle, ...], duration: float = 4.0,  # noqa: ANN001
             h: float = 0.0, margin: float = 0.0, pieces: int = 11) -> PlanningProblem:
     tasks = tuple(VehicleTask(i + 1, 1.0, np.full((2, 3), np.nan), np.full(2, np.nan)) for i in range(n_vehicles))
-    hh = np.full(3, h)
+    hh = Box.centred(h)
     return PlanningProblem("formation", np.array([duration]), 10, pieces, tasks, grow_obstacles(obstacles, hh, margin),
                            hh, margin, np.array([1.0, 1.0, 1.0]), np.array([-50.0, -50.0, -20.0]),
                            np.array([50.0, 50.0, 0.0]), 1.0, 1.0, vehicle)
@@ -72,7 +73,7 @@ def test_clearance_bound_is_true_and_tight(vehicle) -> None:  # noqa: ANN001
     cert = certify(prob, [traj])
     t = np.linspace(0.0, 4.0, 40001)
     p = np.array([traj.evaluate(x)[0, :3] for x in t[::10]])
-    dense = np.min(np.max(p @ obs.normals.T - obs.offsets - np.abs(obs.normals) @ prob.box_half_extent_m, axis=1))
+    dense = np.min(np.max(p @ obs.normals.T - obs.offsets - np.abs(obs.normals) @ prob.box.half_extent_m, axis=1))
     assert cert.min_obstacle_clearance_m <= dense + 1e-12
     assert dense - cert.min_obstacle_clearance_m < 1e-3
 
@@ -115,7 +116,7 @@ def test_bounds_bracket_dense_values_on_random_curves(vehicle) -> None:  # noqa:
     rng = np.random.default_rng(11)
     obs = box("b", [1.0, 1.0, -10.0], [2.0, 2.0, 0.0])
     prob = problem(vehicle, 2, (obs,), duration=6.0, h=0.2)
-    grow = np.abs(obs.normals) @ prob.box_half_extent_m
+    grow = np.abs(obs.normals) @ prob.box.half_extent_m
     for _ in range(12):
         curves = []
         for _v in range(2):

@@ -12,6 +12,7 @@ from ffcommon.mission import Obstacle, load_mission
 from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner, formation_problem
 from groundstation.planner import qp
 from groundstation.planner.checks import grow_obstacles
+from groundstation.planner.minkowski import Box
 from groundstation.planner.errors import SolverTimeoutError, SolverUnavailableError
 from groundstation.planner.exact import EXACT_EPS_M, solve_exact
 from groundstation.planner.fast import solve_fast
@@ -36,7 +37,7 @@ def _task(vid: int, a: list[float], b: list[float]) -> VehicleTask:
 
 
 def _small(vehicle, tasks, obstacles, pieces: int) -> PlanningProblem:  # noqa: ANN001
-    h = np.full(3, 0.2)
+    h = Box.centred(0.2)
     return PlanningProblem("formation", np.array([4.0]), 10, pieces, tuple(tasks), grow_obstacles(obstacles, h, 0.1),
                            h, 0.1, np.array([1.0, 1.0, 1.0]), np.array([-5.0, -6.0, -9.0]), np.array([15.0, 6.0, -1.0]),
                            1.0, 1.0, vehicle)

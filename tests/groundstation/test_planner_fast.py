@@ -11,7 +11,7 @@ import pytest
 from ffcommon.mission import load_mission
 from ffcommon.polynomial import bernstein_to_monomial_matrix
 from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner, Plan, formation_box_half_extent
-from tests.groundstation.planner_dense_check import assert_dense_safe, dense
+from tests.groundstation.planner_dense_check import assert_dense_safe, box_clearance, dense
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 
@@ -100,7 +100,7 @@ def test_mission_plan_passes_waypoints_and_is_safe_at_1ms(case_study, mission_pl
         np.testing.assert_allclose(tr.evaluate(min(w.time_s, tr.end_time_s - 1e-12), 0)[0, :3], w.position_m, atol=1e-7)
     _assert_rest(mission_plan, leader, 0.0)
     _assert_rest(mission_plan, leader, tr.end_time_s - 1e-9)
-    np.testing.assert_allclose(mission_plan.problem.box_half_extent_m, formation_box_half_extent(case_study))
+    np.testing.assert_allclose(mission_plan.problem.box.half_extent_m, formation_box_half_extent(case_study))
     rep = assert_dense_safe(case_study, mission_plan)
     # The whole formation box (vehicle + 3.5 m offsets + tracking bound) keeps the margin.
     assert rep.min_clearance_m >= case_study.planner.obstacle_margin_m - 1e-9
@@ -113,7 +113,7 @@ def test_mission_plan_followers_stay_clear(case_study, mission_plan: Plan) -> No
     for m in case_study.team.members:
         p = d[:, 0, :3] + m.formation_offset_m
         for obs in case_study.obstacles:
-            gap = np.max(p @ obs.normals.T - obs.offsets - np.abs(obs.normals) @ h, axis=1)
+            gap = box_clearance(obs, p, h)
             assert np.min(gap) >= case_study.planner.obstacle_margin_m + case_study.planner.tracking_error_bound_m - 1e-9
 
 

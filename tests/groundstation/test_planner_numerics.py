@@ -10,6 +10,7 @@ import pytest
 from ffcommon.mission import load_mission
 from groundstation.planner import bernstein
 from groundstation.planner.driver import solve_problem
+from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask, equality_constraints
 
 CASE = Path(__file__).resolve().parents[2] / "missions" / "case_study.toml"
@@ -20,7 +21,7 @@ def _problem(times_s: np.ndarray) -> PlanningProblem:
     mission = load_mission(CASE)
     pos = np.array([[0.0, 0.0, -4.0], [8.0, 3.0, -5.0], [14.0, -2.0, -4.0], [20.0, 0.0, -4.0]])
     task = VehicleTask(1, 1.0, pos, np.array([0.0, 0.3, -0.2, 0.0]))
-    return PlanningProblem("mission", np.diff(times_s), 10, 11, (task,), (), np.full(3, 0.4), 0.1,
+    return PlanningProblem("mission", np.diff(times_s), 10, 11, (task,), (), Box.centred(0.4), 0.1,
                            np.full(3, 1.2), np.array([-50.0, -50.0, -20.0]), np.array([50.0, 50.0, 0.0]), 1.0, 1.0,
                            mission.vehicle)
 
