@@ -11,8 +11,8 @@ Public API::
 from groundstation.planner.api import PHASES, plan_phase
 from groundstation.planner.certificate import Certificate, Violation, certify
 from groundstation.planner.formation import FormationPhasePlanner, formation_problem
-from groundstation.planner.mission import MissionPhasePlanner, formation_box_half_extent, mission_problem
+from groundstation.planner.mission import MissionPhasePlanner, formation_box, mission_problem
 from groundstation.planner.plan import Plan
 
 __all__ = ["PHASES", "plan_phase", "Certificate", "FormationPhasePlanner", "MissionPhasePlanner", "Plan", "Violation", "certify",
-           "formation_box_half_extent", "formation_problem", "mission_problem"]
+           "formation_box", "formation_problem", "mission_problem"]

@@ -14,15 +14,18 @@ from groundstation.planner.model import PlanningProblem, VehicleTask
 from groundstation.planner.plan import Plan
 
 
-def formation_box_half_extent(mission: Mission) -> np.ndarray:
-    """Half extents (m) of the box around the leader's reference that holds every vehicle of the formation.
+def formation_box(mission: Mission) -> Box:
+    """The box, relative to the leader's reference, that holds every vehicle of the formation (m).
 
-    Vehicle box + the largest |formation offset| per axis + the tracking-error
-    bound (the obstacle margin is added separately).
+    From the smallest to the largest formation offset on each axis (the
+    leader's zero offset included), widened on every side by the vehicle box
+    and the tracking-error bound; the obstacle margin is added separately.
+    A wedge or a line behind the leader gives a box that reaches back, not
+    forward: it is not symmetric about the leader.
     """
     offs = np.array([m.formation_offset_m for m in mission.team.members])
-    return (mission.vehicle.body_half_extent_m + np.max(np.abs(offs), axis=0)
-            + mission.planner.tracking_error_bound_m)
+    pad = mission.vehicle.body_half_extent_m + mission.planner.tracking_error_bound_m
+    return Box(np.min(offs, axis=0) - pad, np.max(offs, axis=0) + pad)
 
 
 def mission_problem(mission: Mission) -> PlanningProblem:
@@ -52,7 +55,7 @@ def mission_problem(mission: Mission) -> PlanningProblem:
         yaw[b] = w.yaw_rad
     leader = mission.team.leader
     offs = np.array([m.formation_offset_m for m in mission.team.members])
-    box = Box.centred(formation_box_half_extent(mission))
+    box = formation_box(mission)
     problem = PlanningProblem(
         phase="mission", durations_s=durations, order=pl.order, pieces_per_segment=pl.samples_per_interval,
         tasks=(VehicleTask(leader, 1.0, pos, unwrap_yaw(yaw)),),

@@ -10,7 +10,9 @@ import pytest
 
 from ffcommon.mission import load_mission
 from ffcommon.polynomial import bernstein_to_monomial_matrix
-from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner, Plan, formation_box_half_extent
+from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner, Plan, formation_box
+from groundstation.planner.checks import grow_obstacles
+from groundstation.planner.minkowski import Box
 from tests.groundstation.planner_dense_check import assert_dense_safe, box_clearance, dense
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
@@ -100,7 +102,9 @@ def test_mission_plan_passes_waypoints_and_is_safe_at_1ms(case_study, mission_pl
         np.testing.assert_allclose(tr.evaluate(min(w.time_s, tr.end_time_s - 1e-12), 0)[0, :3], w.position_m, atol=1e-7)
     _assert_rest(mission_plan, leader, 0.0)
     _assert_rest(mission_plan, leader, tr.end_time_s - 1e-9)
-    np.testing.assert_allclose(mission_plan.problem.box.half_extent_m, formation_box_half_extent(case_study))
+    # the offsets are symmetric (corners of a 7 m square), so is the box: 3.5 + 0.4 + 0.2 on each side in x, y
+    np.testing.assert_allclose(mission_plan.problem.box.max_m, [4.1, 4.1, 0.6])
+    np.testing.assert_allclose(mission_plan.problem.box.min_m, [-4.1, -4.1, -0.6])
     rep = assert_dense_safe(case_study, mission_plan)
     # The whole formation box (vehicle + 3.5 m offsets + tracking bound) keeps the margin.
     assert rep.min_clearance_m >= case_study.planner.obstacle_margin_m - 1e-9
@@ -157,5 +161,36 @@ def test_formation_around_an_obstacle_in_the_leaders_way(tmp_path: Path) -> None
     mission = load_mission(path)
     plan = FormationPhasePlanner(mission).plan(mode="fast")
     assert plan.cost > plan.lower_bound  # the straight line is blocked
+    rep = assert_dense_safe(mission, plan)
+    assert rep.min_clearance_m >= mission.planner.obstacle_margin_m - 1e-9
+
+
+def test_formation_box_is_the_offsets_real_extent() -> None:
+    # team10 flies a V behind its leader: offsets x -8..0, y -10..10 (z 0); + vehicle 0.4 + tracking bound 0.2
+    box = formation_box(load_mission(MISSIONS / "team10.toml"))
+    np.testing.assert_allclose(box.min_m, [-8.6, -10.6, -0.6])
+    np.testing.assert_allclose(box.max_m, [0.6, 10.6, 0.6])
+
+
+def test_a_line_behind_the_leader_may_stop_just_short_of_a_wall(case_study) -> None:  # noqa: ANN001
+    # Five vehicles in a line astern (x offsets 0, -1.4, .., -5.6) hover at the last waypoint (42, -8) with a
+    # wall 2.4 m ahead of the leader. The formation's box reaches 0.6 m forward (vehicle + tracking bound), so
+    # 1.8 m are left beyond the 0.1 m margin; a box symmetric about the leader would reach 6.2 m forward,
+    # into the wall, and the waypoint would be refused.
+    members = tuple(dataclasses.replace(m, formation_offset_m=np.array([-1.4 * k, 0.0, 0.0]))
+                    for k, m in enumerate(case_study.team.members))
+    wall = next(o for o in case_study.obstacles if o.name == "wall_east")
+    ahead = dataclasses.replace(wall, name="wall_ahead", vertices=wall.vertices + np.array([16.4, -20.0, 0.0]),
+                                offsets=wall.offsets + wall.normals @ np.array([16.4, -20.0, 0.0]))
+    mission = dataclasses.replace(case_study, team=dataclasses.replace(case_study.team, members=members),
+                                  obstacles=case_study.obstacles + (ahead,))
+    assert ahead.bounds[0][0] == pytest.approx(44.4)
+    box = formation_box(mission)
+    np.testing.assert_allclose(box.max_m[0], 0.6)
+    np.testing.assert_allclose(box.min_m[0], -5.6 - 0.6)
+    symmetric = Box.centred(np.maximum(-box.min_m, box.max_m))
+    (grown,) = grow_obstacles((ahead,), symmetric, mission.planner.obstacle_margin_m)
+    assert np.all(grown.normals @ mission.mission_phase.waypoints[-1].position_m <= grown.grown_offsets_m)
+    plan = MissionPhasePlanner(mission).plan(mode="fast")
     rep = assert_dense_safe(mission, plan)
     assert rep.min_clearance_m >= mission.planner.obstacle_margin_m - 1e-9
