@@ -194,13 +194,17 @@ class FlightCore:
         drive = phases.drive()
         if drive == Drive.FLY and ref is not None:
             if not was_flying:
-                # the climb begins: the filters start from this period's measurement, with the rotors
-                # already idling (a reset at arming would see them stopped: zero thrust to divide by)
+                # the climb begins: the filters start from this period's measurement (they run only while
+                # flying, so a reset at arming would leave them stale by the idle time). Stopped-rotor readings
+                # (0, the sensor clips there) are no hazard: the motor inversion starts Newton at ω_min or
+                # above, whose Jacobian is regular (onboard.indi.invert_motor_model)
                 self.controller.reset(meas)
             try:
                 u = self.controller.update(meas, ref)
             except ArithmeticError as exc:
-                # a degenerate filter state must not kill the vehicle's agent: restart the filters on this
+                # last resort, no known input reaches it: the one cause seen, a ZeroDivisionError from the motor
+                # inversion's Newton started at stopped rotors (singular Jacobian, no pivot guard), is fixed in
+                # onboard.indi. Should another arise it must not kill the agent: restart the filters on this
                 # measurement; if the kernel still fails, hold hover thrust for this period. Both are reported.
                 self.phases.events.append(f"controller restarted at t = {now:.3f} s ({type(exc).__name__})")
                 self.controller.reset(meas)

@@ -28,6 +28,8 @@ One call of :meth:`IndiController.update` per control period:
    after the command. Before that, yaw moment is given up first when the
    rotor speeds would leave ``[ω_min, ω_max]``, then collective thrust is
    shifted, then roll/pitch moment is scaled (``saturated`` is then true).
+   Newton starts no lower than ω_min: stopped rotors read 0, where its
+   Jacobian is singular (:func:`invert_motor_model`).
 
 The per-call math is one numba kernel; the Python wrapper only moves
 arrays in and out, so an update costs tens of microseconds.
@@ -55,6 +57,11 @@ from onboard.flatness import (_cross, _dot, _mm3, _mv3, _mv3t, _norm, accelerati
 
 NEWTON_ITERATIONS: int = 5
 """Newton iterations of the motor-model inversion from the measured rotor speeds (quadratic convergence)."""
+OMEGA_START_FLOOR_RAD_S: float = 1.0
+"""Lowest Newton start (rad/s) of the motor-model inversion when ω_min is lower (ω_min = 0 is a valid vehicle):
+the same 1 rad/s the G1-only start is floored at."""
+PIVOT_TOLERANCE: float = 1e-12
+"""A pivot of :func:`_solve4` not above this times the matrix's largest entry counts as zero."""
 
 # indices in the diagnostics vector
 _D_THRUST = 0
@@ -182,15 +189,38 @@ def attitude_error(rotation: np.ndarray, bz_c: np.ndarray, bx_d: np.ndarray) -> 
 
 
 @njit(cache=True)
-def _solve4(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """x with a x = b for a 4×4 system (Gaussian elimination, partial pivoting); a and b are copied."""
+def _solve4(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Solve ``a x = b`` for a 4×4 system by Gaussian elimination with partial pivoting.
+
+    Parameters
+    ----------
+    a
+        The (4, 4) matrix; not modified.
+    b
+        The (4,) right-hand side; not modified.
+
+    Returns
+    -------
+    x, regular
+        The solution and True; or zeros and False when a pivot is not above
+        :data:`PIVOT_TOLERANCE` times the largest ``|a_ij|`` (a singular or
+        near-singular matrix, an all-zero one, or NaN entries). Nothing is
+        divided by such a pivot; to Newton the zero vector is a null step.
+    """
     m = a.copy()
     x = b.copy()
+    scale = 0.0
+    for r in range(4):
+        for c in range(4):
+            scale = max(scale, abs(m[r, c]))
+    tol = PIVOT_TOLERANCE * scale
     for k in range(4):
         p = k
         for r in range(k + 1, 4):
             if abs(m[r, k]) > abs(m[p, k]):
                 p = r
+        if not abs(m[p, k]) > tol:
+            return np.zeros(4), False
         if p != k:
             for c in range(4):
                 m[k, c], m[p, c] = m[p, c], m[k, c]
@@ -205,7 +235,7 @@ def _solve4(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         for c in range(k + 1, 4):
             acc -= m[k, c] * x[c]
         x[k] = acc / m[k, k]
-    return x
+    return x, True
 
 
 @njit(cache=True)
@@ -222,24 +252,57 @@ def _mv4(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def invert_motor_model(nu: np.ndarray, omega_now: np.ndarray, g1: np.ndarray, g2: np.ndarray,
-                       tau_m: float) -> np.ndarray:
+                       tau_m: float, omega_min: float) -> np.ndarray:
     """Newton solution ω of ``G1 ω² + G2 (ω − ω_now)/τ_m = ν`` (no limits).
 
-    Started from ``omega_now`` or from the G1-only solution, whichever has
-    the smaller residual.
+    Parameters
+    ----------
+    nu
+        Wrench ν = [μx, μy, μz, T] (N·m, FRD; N).
+    omega_now
+        Measured rotor speeds ω_now (rad/s), the motor's starting point.
+    g1, g2
+        Allocation G1 and rotor-inertia matrix G2.
+    tau_m
+        Motor time constant τ_m (s).
+    omega_min
+        ω_min (rad/s): the Newton start from ω_now is raised to at least
+        ``max(ω_min, OMEGA_START_FLOOR_RAD_S)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ω (rad/s).
+
+    Notes
+    -----
+    Newton starts from ω_now raised to that floor or from the G1-only
+    solution, whichever has the smaller residual. The Jacobian
+    ``2 G1 diag(ω) + G2/τ_m`` of the X layout is regular for every ω > 0:
+    along ``diag(ω)⁻¹ (1, 1, −1, −1)``, the null vector of its roll, pitch and
+    thrust rows, its yaw row gives ``Σ_i (2 k_m + J_r/(τ_m ω_i)) > 0``. At
+    ω_i = 0 rotor i's column is G2's alone: rank 3 with two stopped rotors,
+    rank 1 with four. Stopped rotors read 0 (the sensor clips at 0), hence
+    the floor. Should an iterate still reach a singular Jacobian, Newton
+    stops there (:func:`_solve4` gives no step) and the limits of
+    :func:`allocate` take over.
     """
     sq = np.empty(4)
     dw = np.empty(4)
     t1 = np.empty(4)
     t2 = np.empty(4)
     f = np.empty(4)
-    w = omega_now.copy()
+    w_lo = max(omega_min, OMEGA_START_FLOOR_RAD_S)
+    w = np.empty(4)
     for i in range(4):
+        w[i] = max(omega_now[i], w_lo)
         sq[i] = w[i] * w[i]
+        dw[i] = w[i] - omega_now[i]
     _mv4(g1, sq, t1)
+    _mv4(g2, dw, t2)
     r0 = 0.0
     for i in range(4):
-        r0 += abs(t1[i] - nu[i])
+        r0 += abs(t1[i] + t2[i] / tau_m - nu[i])
     w1 = np.sqrt(np.maximum(np.linalg.solve(g1, nu), 1.0))
     for i in range(4):
         sq[i] = w1[i] * w1[i]
@@ -263,7 +326,9 @@ def invert_motor_model(nu: np.ndarray, omega_now: np.ndarray, g1: np.ndarray, g2
         for r in range(4):
             for c in range(4):
                 jac[r, c] = 2.0 * g1[r, c] * w[c] + g2[r, c] / tau_m
-        step = _solve4(jac, f)
+        step, regular = _solve4(jac, f)
+        if not regular:
+            break
         for i in range(4):
             w[i] = w[i] - step[i]
     return w
@@ -295,21 +360,21 @@ def allocate(nu: np.ndarray, omega_now: np.ndarray, g1: np.ndarray, g1inv: np.nd
     saturated, yaw_scale
         Whether a limit was active, and the fraction λ of the yaw moment kept.
     """
-    w = invert_motor_model(nu, omega_now, g1, g2, tau_m)
+    w = invert_motor_model(nu, omega_now, g1, g2, tau_m, wmin)
     if _inside(w, wmin, wmax):
         for i in range(4):
             out[i] = w[i]
         return False, 1.0
     trial = nu.copy()
     trial[2] = 0.0
-    w0 = invert_motor_model(trial, omega_now, g1, g2, tau_m)
+    w0 = invert_motor_model(trial, omega_now, g1, g2, tau_m, wmin)
     if _inside(w0, wmin, wmax):
         lo_l, hi_l = 0.0, 1.0
         best = w0
         for _ in range(10):
             mid = 0.5 * (lo_l + hi_l)
             trial[2] = mid * nu[2]
-            wm = invert_motor_model(trial, omega_now, g1, g2, tau_m)
+            wm = invert_motor_model(trial, omega_now, g1, g2, tau_m, wmin)
             if _inside(wm, wmin, wmax):
                 lo_l = mid
                 best = wm
