@@ -124,6 +124,16 @@ def test_diamond_corner_grows_by_the_box_support_only() -> None:
     assert spike == pytest.approx(3.0 + 4.1 + 2.0, abs=1e-9)
 
 
+def test_box_corners_centre_and_reflection() -> None:
+    box = Box(np.array([-6.6, -2.1, -0.6]), np.array([0.6, 2.1, 0.6]))
+    np.testing.assert_allclose(box.center_m, [-3.0, 0.0, 0.0])
+    np.testing.assert_allclose(box.half_extent_m, [3.6, 2.1, 0.6])
+    np.testing.assert_allclose(box.reflected().min_m, [-0.6, -2.1, -0.6])
+    np.testing.assert_allclose(box.support(np.array([[1.0, 0.0, 0.0], [-1.0, 1.0, 0.0]])), [0.6, 6.6 + 2.1])
+    with pytest.raises(ValueError, match="min ≤ max"):
+        Box(np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 1.0]))
+
+
 def test_box_obstacles_are_grown_as_before() -> None:
     lo, hi = np.array([1.0, 2.0, -10.0]), np.array([3.0, 5.0, 0.0])
     verts = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
