@@ -10,6 +10,7 @@ from groundstation.planner.errors import (FormationSeparationError, PlanInfeasib
                                           WaypointInObstacleError)
 from groundstation.planner.minkowski import Box, configuration_obstacle
 from groundstation.planner.model import ObstacleSpec, PlanningProblem
+from groundstation.planner.wording import num, vec
 
 
 def unwrap_yaw(values: np.ndarray) -> np.ndarray:
@@ -45,21 +46,35 @@ def grow_obstacles(obstacles: tuple[Obstacle, ...], box: Box, margin_m: float) -
 
 
 def check_points_clear(problem: PlanningProblem, points: list[tuple[str, np.ndarray]]) -> None:
-    """Raise :class:`WaypointInObstacleError` for the first fixed point inside a grown obstacle."""
-    h = problem.box.half_extent_m + problem.margin_m
+    """Raise :class:`WaypointInObstacleError` for the first fixed point inside a grown obstacle.
+
+    The error names the shortest way out: the nearest facet of the grown obstacle and how far beyond it the
+    point must move.
+    """
     for where, p in points:
         for obs in problem.obstacles:
-            if np.all(obs.normals @ p <= obs.grown_offsets_m + 1e-9):
-                raise WaypointInObstacleError(where, obs.name, tuple(float(x) for x in p), tuple(float(x) for x in h))
+            short = obs.grown_offsets_m - obs.normals @ p
+            if np.all(short >= -1e-9):
+                f = int(np.argmin(short))
+                raise WaypointInObstacleError(where, obs.name, tuple(float(x) for x in p), problem.phase, problem.box,
+                                              problem.margin_m, float(max(short[f], 0.0)),
+                                              tuple(float(x) for x in obs.normals[f]))
 
 
 def check_points_in_workspace(problem: PlanningProblem, points: list[tuple[str, np.ndarray]]) -> None:
-    """Raise :class:`PlanInfeasibleError` when a fixed point lies outside the allowed workspace."""
+    """Raise :class:`PlanInfeasibleError` when a fixed point lies outside the allowed workspace (names the bound)."""
+    lo, hi = problem.workspace_min_m, problem.workspace_max_m
     for where, p in points:
-        if np.any(p < problem.workspace_min_m) or np.any(p > problem.workspace_max_m):
-            raise PlanInfeasibleError(f"{where} at {list(map(float, p))} is outside the workspace "
-                                      f"{list(map(float, problem.workspace_min_m))}..{list(map(float, problem.workspace_max_m))} "
-                                      "(for the mission phase: shrunk by the formation offsets)")
+        over = np.concatenate([lo - p, p - hi])
+        k = int(np.argmax(over))
+        if over[k] > 0.0:
+            a, side = k % 3, ("min" if k < 3 else "max")
+            bound = (lo if k < 3 else hi)[a]
+            shrunk = (" (the mission workspace shrunk by the formation offsets, so every follower stays inside)"
+                      if problem.phase == "mission" else "")
+            raise PlanInfeasibleError(f"{where} at {vec(p)} is {num(over[k])} m beyond the workspace's "
+                                      f"{'xyz'[a]} {side} {num(bound)} m{shrunk}",
+                                      f"move it inside or widen planner.workspace_{side}_m")
 
 
 def check_separated(where: str, ids: list[int], points: np.ndarray, separation_m: np.ndarray) -> None:
@@ -94,5 +109,5 @@ def check_thrust_time(problem: PlanningProblem) -> None:
             need = 4.0 * dist / dt ** 2
             if need > a_max:
                 raise ThrustLimitError(task.vehicle_id, "thrust", veh.mass_kg * need, veh.max_total_thrust_n, breaks[i],
-                                       f"{dist:.2f} m rest to rest in {dt:.2f} s needs at least {need:.1f} m/s^2; "
-                                       "give the phase more time")
+                                       f"{num(dist)} m rest to rest in {num(dt)} s needs at least {num(need, 1)} m/s^2",
+                                       f"give the phase at least {num(np.sqrt(4.0 * dist / a_max), 1)} s")

@@ -6,12 +6,16 @@ import dataclasses
 import time
 from typing import Callable
 
+import numpy as np
+
 from groundstation.planner.certificate import Certificate, certify
-from groundstation.planner.errors import CertificateFailedError, PlannerError, ThrustLimitError
+from groundstation.planner.errors import (CertificateFailedError, NoFeasibleChoiceError, NoPassageError,
+                                          PlanInfeasibleError, PlannerError, ThrustLimitError)
 from groundstation.planner.exact import solve_exact
 from groundstation.planner.fast import SolveResult, solve_fast
 from groundstation.planner.model import PlanningProblem, solve_yaw
 from groundstation.planner.plan import Plan, trajectories_from_solution
+from groundstation.planner.wording import num
 
 DYNAMIC_KINDS = ("thrust_max", "thrust_min", "tilt", "body_rate")
 """Certificate failures that no choice of faces can repair: the phase time is too short."""
@@ -24,21 +28,33 @@ def _solve(problem: PlanningProblem, mode: str, solver: str, time_limit_s: float
         return solve_fast(problem, time_limit_s)
     if mode == "exact":
         incumbent = None
+        fast_error: PlannerError | None = None
         if solver.upper() == "SCIP":
             try:
                 incumbent = solve_fast(problem, min(time_limit_s, 10.0)).x
-            except PlannerError:
-                incumbent = None  # exact mode can still find a plan the heuristics missed
-        return solve_exact(problem, solver, time_limit_s, incumbent=incumbent)
-    raise PlannerError(f"unknown planner mode {mode!r}: use 'fast' or 'exact'")
+            except NoPassageError:
+                raise  # proven: no choice of the binaries can help
+            except PlannerError as exc:
+                fast_error = exc  # exact mode can still find a plan the heuristics missed
+        try:
+            return solve_exact(problem, solver, time_limit_s, incumbent=incumbent)
+        except PlanInfeasibleError as exc:
+            if isinstance(fast_error, NoFeasibleChoiceError):
+                raise PlanInfeasibleError(f"{exc.message}; the fast mode's closest attempt {fast_error.constraint}",
+                                          f"make more room for {fast_error.room}, or change the waypoints or their "
+                                          "times") from None
+            raise
+    raise PlannerError(f"unknown planner mode {mode!r}", "use 'fast' or 'exact'")
 
 
 def _dynamic_error(problem: PlanningProblem, cert: Certificate) -> ThrustLimitError:
     v = next(v for v in cert.violations if v.kind in DYNAMIC_KINDS)
     quantity = {"thrust_max": "thrust", "thrust_min": "minimum thrust", "tilt": "tilt", "body_rate": "body_rate"}[v.kind]
+    k = int(np.searchsorted(np.cumsum(problem.durations_s), v.t_start_s, side="right"))
     return ThrustLimitError(v.vehicles[0], quantity, v.value, v.limit, v.t_start_s,
-                            f"the minimum-snap plan over {problem.duration_s:g} s cannot stay within the vehicle "
-                            f"limits ({cert.summary()}); give the phase more time")
+                            f"the minimum-snap plan of the {num(problem.duration_s)} s phase, segment "
+                            f"{min(k, problem.n_segments - 1) + 1} of {problem.n_segments}",
+                            "give the phase more time (the waypoint times are the mission's)")
 
 
 def solve_problem(build: Callable[[], PlanningProblem], mode: str, solver: str, time_limit_s: float) -> Plan:
@@ -79,7 +95,7 @@ def solve_problem(build: Callable[[], PlanningProblem], mode: str, solver: str, 
         if any(v.kind in DYNAMIC_KINDS for v in cert.violations):
             raise _dynamic_error(problem, cert)
         if attempt == REPAIR_ROUNDS:
-            raise CertificateFailedError(cert)
+            raise CertificateFailedError(cert, problem.margin_m, tuple(float(x) for x in problem.separation_m))
         problem = dataclasses.replace(problem, pieces_per_segment=problem.pieces_per_segment * 2)
     cost = result.position_cost + yaw_cost
     lower = result.lower_bound + yaw_cost

@@ -40,6 +40,8 @@ EXACT_EPS_M = FEASIBILITY_EPS_M
 """Row tightening of the MIQP (m): the same as the fast mode's, so a fast plan is an incumbent."""
 MIQP_SOLVERS = ("SCIP", "GUROBI", "CPLEX", "COPT", "MOSEK", "XPRESS")
 """Solvers that can take a mixed-integer QP/SOCP."""
+INFEASIBLE_HINT = "change the waypoints, their times, the obstacles or the workspace"
+"""What helps when the MIQP is proven infeasible (no mode or time limit can)."""
 
 
 @dataclass(frozen=True)
@@ -178,7 +180,7 @@ def _solve_scip(problem: PlanningProblem, miqp: Miqp, time_limit_s: float, rel_g
     if model.getNSols() == 0:
         if status == "infeasible":
             raise PlanInfeasibleError("SCIP proved the MIQP infeasible: no choice of obstacle faces and separation "
-                                      "axes admits a plan with these waypoints, times and workspace")
+                                      "axes admits a plan with these waypoints, times and workspace", INFEASIBLE_HINT)
         if status == "timelimit":
             raise SolverTimeoutError("SCIP", time_limit_s, float("inf"), "no incumbent")
         raise SolverFailedError("SCIP", status)
@@ -239,7 +241,8 @@ def _solve_cvxpy(problem: PlanningProblem, miqp: Miqp, solver: str, time_limit_s
     if x.value is None:
         if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             raise PlanInfeasibleError(f"{solver} proved the MIQP infeasible: no choice of obstacle faces and "
-                                      "separation axes admits a plan with these waypoints, times and workspace")
+                                      "separation axes admits a plan with these waypoints, times and workspace",
+                                      INFEASIBLE_HINT)
         raise SolverTimeoutError(solver, time_limit_s, float("inf"), f"status {prob.status}")
     xv = np.asarray(x.value, dtype=float)
     cost = float(xv @ (base.p @ xv))

@@ -27,14 +27,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 
 from groundstation.planner import bernstein, qp
-from groundstation.planner.errors import PlanInfeasibleError, SolverFailedError, SolverTimeoutError
-from groundstation.planner.guide import GridGuide, timed_guide
+from groundstation.planner.errors import (NoFeasibleChoiceError, NoPassageError, SolverFailedError,
+                                          SolverTimeoutError)
+from groundstation.planner.guide import GridGuide, find_blockage, timed_guide
 from groundstation.planner.model import (FEASIBILITY_EPS_M, Group, GroupRows, PlanningProblem, collision_groups,
                                          group_rows, option_margins)
+from groundstation.planner.wording import checked_box, interval, num, vec
 
 SLACK_TOL_M = 1e-7
 """A disjunction whose phase-1 slack is below this counts as satisfied (the hard QP then re-solves without slack)."""
@@ -248,6 +251,59 @@ def _local_search(ctx: _Context, choice: np.ndarray, hard: qp.QpResult,
     return choice, hard
 
 
+def _worst_disjunction(ctx: _Context, x: np.ndarray) -> tuple[int, float]:
+    """The disjunction ``x`` is farthest from satisfying with any option, and by how much (m)."""
+    marg = option_margins(ctx.rows, x, ctx.n_options) + FEASIBILITY_EPS_M
+    padded = np.where(ctx.pad_valid, marg[ctx.pad_index], -np.inf)
+    best = np.max(padded, axis=1)
+    g = int(np.argmin(best))
+    return g, float(max(-best[g], 0.0))
+
+
+def _describe_group(ctx: _Context, g: int, shortfall_m: float) -> tuple[str, str]:
+    """A disjunction as words (who, what, how far, when) and the name of what to make room around."""
+    prob = ctx.problem
+    grp = ctx.groups[g]
+    t0 = ctx.breaks[grp.segment] + grp.piece[0] * prob.durations_s[grp.segment]
+    t1 = ctx.breaks[grp.segment] + grp.piece[1] * prob.durations_s[grp.segment]
+    when = f"at {interval(t0, t1)} (segment {grp.segment + 1} of {prob.n_segments})"
+    vid = prob.tasks[grp.vehicle].vehicle_id
+    if grp.kind == "obstacle":
+        name = prob.obstacles[grp.obstacle].name
+        box = checked_box(prob.phase, prob.box.min_m, prob.box.max_m)
+        return (f"left vehicle {vid} with {box} {num(shortfall_m)} m short of the {num(prob.margin_m)} m margin "
+                f"from obstacle {name!r} {when}", f"obstacle {name!r}")
+    other = prob.tasks[grp.other].vehicle_id
+    return (f"left vehicles {vid} and {other} {num(shortfall_m)} m short of planner.vehicle_separation_m "
+            f"{vec(prob.separation_m)} on every axis {when}", f"vehicles {vid} and {other} to pass each other")
+
+
+def _raise_no_plan(ctx: _Context, grid: GridGuide | None, obstacle_conflict: set[int],
+                   closest: tuple[int, float] | None, attempts: str) -> NoReturn:
+    """Raise the most useful error once no rule found a plan: a proven blockage, else the closest attempt."""
+    prob = ctx.problem
+    extra = ""
+    if grid is not None and grid.missing:
+        missing = {(tuple(a), tuple(b)) for a, b in grid.missing}
+        for v in sorted(obstacle_conflict):
+            pos = prob.tasks[v].positions_m
+            known = [i for i in range(len(pos)) if not np.any(np.isnan(pos[i]))]
+            for i, j in zip(known[:-1], known[1:]):
+                if (tuple(map(float, pos[i])), tuple(map(float, pos[j]))) not in missing:
+                    continue
+                block = find_blockage(prob, pos[i], pos[j])
+                if block is not None:
+                    raise NoPassageError(prob.tasks[v].vehicle_id, tuple(map(float, pos[i])), tuple(map(float, pos[j])),
+                                         float(ctx.breaks[i]), float(ctx.breaks[j]), block.obstacles, prob.phase,
+                                         prob.box, prob.margin_m, block.resolution_m)
+        a, b = grid.missing[0]
+        extra = f"; the {num(grid.resolution_m)} m guide grid found no corridor from {vec(a)} to {vec(b)}"
+    if closest is None:
+        raise NoFeasibleChoiceError("broke no disjunction it could name", float("nan"), "", attempts, extra)
+    text, room = _describe_group(ctx, *closest)
+    raise NoFeasibleChoiceError(text, closest[1], room, attempts, extra)
+
+
 def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budget_s: float = 1.0,
                soft_total_s: float = 1.6) -> SolveResult:
     """Solve ``problem`` in fast mode.
@@ -268,8 +324,10 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     ------
     SolverFailedError
         When even the unconstrained QP fails (inconsistent boundary conditions).
-    PlanInfeasibleError
-        When no rule leads to a feasible choice of the disjunctions.
+    NoPassageError
+        When no rule found a plan and a grid proves that no path avoids the grown obstacles.
+    NoFeasibleChoiceError
+        When no rule leads to a feasible choice of the disjunctions (names the one the closest attempt broke most).
     SolverTimeoutError
         When the time limit ends the search before any feasible choice.
     """
@@ -313,6 +371,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     best_rule = ""
     best_choice = base_choice
     log: list[str] = []
+    closest: tuple[int, float] | None = None
     for rule in rules:
         if time.perf_counter() > deadline:
             break
@@ -325,6 +384,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
                 choice[g] = o
         weight = 1e3 * max(ref.cost * scale, 1e-6)
         feasible = None
+        res = None
         tried = np.zeros(ctx.pad_valid.shape, dtype=bool)
         tried[np.arange(len(choice)), choice] = True
         for _ in range(12):
@@ -356,6 +416,10 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
             tried[np.nonzero(changed)[0], new_best[changed]] = True
         if feasible is None:
             log.append(f"{rule}: no feasible choice")
+            if res is not None and res.x is not None:
+                g, short = _worst_disjunction(ctx, res.x)
+                if closest is None or short < closest[1]:
+                    closest = (g, short)
             continue
         hard = ctx.solve_assignment(choice, None, deadline)
         if hard.x is None:
@@ -383,12 +447,6 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
     if best is None:
         if time.perf_counter() > deadline:
             raise SolverTimeoutError("fast mode", time_limit_s, float("inf"), "; ".join(log))
-        corridor = ""
-        if grid is not None and grid.missing:
-            a, b = grid.missing[0]
-            corridor = (f"; no corridor for the checked box (half extents {list(map(float, problem.box.half_extent_m))} m "
-                        f"+ margin) from {list(a)} to {list(b)} on a {grid.resolution_m:g} m grid")
-        raise PlanInfeasibleError("fast mode found no collision-free choice of faces/axes "
-                                  f"({'; '.join(log)}){corridor}; try exact mode, more time, or a wider obstacle gap")
+        _raise_no_plan(ctx, grid, obstacle_conflict, closest, "; ".join(log))
     return SolveResult(best.x, best.cost, lower, n_bin, "feasible", "Clarabel",
                        f"rule {best_rule}; {ctx.qp_count} QPs; " + "; ".join(log))

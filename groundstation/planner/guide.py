@@ -1,24 +1,36 @@
-"""Guide paths for the fast mode: a shortest grid path around the grown obstacles (pure math).
+"""Guide paths for the fast mode, and proofs that no path exists (pure math).
 
 The fast mode must decide, for every piece of time, which face of each
 obstacle the vehicle stays beyond. The unconstrained minimum-snap curve
 cannot tell (it runs straight through walls), so it asks this module for a
 collision-free polyline through the same waypoints, timed like the
 unconstrained curve, and reads the faces off it.
+
+When that grid search finds no path, :func:`find_blockage` decides whether
+none exists at all: it marks the cells of a grid over the workspace that lie
+*wholly* inside one grown obstacle and checks whether the remaining cells
+still connect the two points (26-neighbour). Any continuous path inside the
+workspace and outside the grown obstacles runs through a chain of unmarked
+cells that touch, so a disconnection is a proof: no choice of faces, in any
+mode, gives a plan.
 """
 
 from __future__ import annotations
 
 import itertools
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra
 
 from groundstation.planner.model import PlanningProblem
 
 MAX_NODES = 80_000
 """Largest grid; the resolution grows until the workspace fits."""
+PROOF_CELLS = 400_000
+"""Largest grid of :func:`find_blockage` (cells are only labelled, so it can be finer than the guide's)."""
 
 
 def _clearance(problem: PlanningProblem, pts: np.ndarray) -> np.ndarray:
@@ -145,3 +157,67 @@ def timed_guide(guide: GridGuide, breaks_s: np.ndarray, fixed: np.ndarray, ref_p
         target = frac * cum[-1]
         out[sel] = np.stack([np.interp(target, cum, poly[:, a]) for a in range(3)], axis=1)
     return out
+
+
+@dataclass(frozen=True)
+class Blockage:
+    """Proof that no path joins two points outside the grown obstacles inside the workspace."""
+
+    start_m: np.ndarray
+    """Start point (m, NED)."""
+    goal_m: np.ndarray
+    """Goal point (m, NED)."""
+    obstacles: tuple[str, ...]
+    """Names of the grown obstacles whose cells wall the start in (problem order)."""
+    resolution_m: float
+    """Cell size (m)."""
+
+
+def find_blockage(problem: PlanningProblem, a: np.ndarray, b: np.ndarray,
+                  resolution_m: float = 0.25) -> Blockage | None:
+    """A :class:`Blockage` when no path from ``a`` to ``b`` avoids the grown obstacles, else None.
+
+    Parameters
+    ----------
+    problem
+        Gives the workspace and the grown obstacles (with the margin).
+    a, b
+        Two points outside every grown obstacle and inside the workspace.
+    resolution_m
+        Requested cell size (m); enlarged until the grid has at most :data:`PROOF_CELLS` cells.
+
+    Returns
+    -------
+    Blockage or None
+        None means only that this grid proves nothing (a path may or may not exist).
+    """
+    lo, hi = problem.workspace_min_m, problem.workspace_max_m
+    res = resolution_m
+    while True:
+        shape = tuple(int(np.ceil((hi[k] - lo[k]) / res)) + 1 for k in range(3))
+        if np.prod(shape) <= PROOF_CELLS:
+            break
+        res *= 1.25
+    # cell centres lo + res·i cover [lo − res/2, lo + res·(n − 1) + res/2] ⊇ the workspace
+    axes = [lo[k] + res * np.arange(shape[k]) for k in range(3)]
+    centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    owner = np.full(centres.shape[0], -1)
+    for o, obs in enumerate(problem.obstacles):
+        # a cell lies wholly inside the polytope iff its centre is at least its half-size support inside every facet
+        inside = np.all(centres @ obs.normals.T + 0.5 * res * np.sum(np.abs(obs.normals), axis=1)
+                        <= obs.grown_offsets_m, axis=1)
+        owner[(owner < 0) & inside] = o
+    owner = owner.reshape(shape)
+    free = owner < 0
+    labels, _ = ndimage.label(free, structure=np.ones((3, 3, 3), dtype=bool))
+
+    def cell(p: np.ndarray) -> tuple[int, ...]:
+        return tuple(int(np.clip(np.rint((p[k] - lo[k]) / res), 0, shape[k] - 1)) for k in range(3))
+
+    la, lb = labels[cell(a)], labels[cell(b)]
+    if la == 0 or lb == 0 or la == lb:
+        return None  # 0: the point's cell is marked (only when it touches an obstacle): no proof
+    ring = ndimage.binary_dilation(labels == la, structure=np.ones((3, 3, 3), dtype=bool)) & ~free
+    walls = sorted(set(np.unique(owner[ring]).tolist()) - {-1})
+    return Blockage(np.array(a, dtype=float), np.array(b, dtype=float),
+                    tuple(problem.obstacles[o].name for o in walls), res)

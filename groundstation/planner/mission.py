@@ -12,6 +12,7 @@ from groundstation.planner.errors import PlanInfeasibleError
 from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from groundstation.planner.plan import Plan
+from groundstation.planner.wording import box_extent, num, vec
 
 
 def formation_box(mission: Mission) -> Box:
@@ -67,12 +68,18 @@ def mission_problem(mission: Mission) -> PlanningProblem:
     points = [(f"mission_phase.waypoint[{k}]", w.position_m) for k, w in enumerate(mp.waypoints)]
     check_points_in_workspace(problem, points)
     check_points_clear(problem, points)
+    lo_t = mp.target.center_m - mp.target.half_extent_m
+    hi_t = mp.target.center_m + mp.target.half_extent_m
     for member in mission.team.members:
         p = mp.waypoints[-1].position_m + member.formation_offset_m
         if not mp.target.contains(p):
-            raise PlanInfeasibleError(f"vehicle {member.id} would hover at {list(map(float, p))}, outside the target "
-                                      f"area (centre {list(map(float, mp.target.center_m))}, half extents "
-                                      f"{list(map(float, mp.target.half_extent_m))})")
+            over = np.concatenate([lo_t - p, p - hi_t])
+            k = int(np.argmax(over))
+            raise PlanInfeasibleError(
+                f"vehicle {member.id} would hover at {vec(p)} (last waypoint + its formation offset), "
+                f"{num(over[k])} m beyond the target area's {'xyz'[k % 3]} {'min' if k < 3 else 'max'} "
+                f"(target {box_extent(lo_t, hi_t)})",
+                "move the last waypoint or enlarge mission_phase.target so that every vehicle's hover point is inside")
     check_thrust_time(problem)
     return problem
 

@@ -81,7 +81,8 @@ class ObstacleSpec:
     normals: np.ndarray
     """Outward unit facet normals, NED, shape (F, 3): the obstacle's own faces first, then the bevel planes."""
     box_offsets_m: np.ndarray
-    """Facet offsets of the box-grown obstacle (m), shape (F,): the box touches the obstacle iff ``normals @ p ≤ box_offsets_m``."""
+    """Facet offsets of the box-grown obstacle (m), shape (F,): the box touches the obstacle iff
+    ``normals @ p ≤ box_offsets_m``."""
     grown_offsets_m: np.ndarray
     """``box_offsets_m`` + the margin (m), shape (F,); outside a facet means ``n·p > grown``."""
     n_faces: int
