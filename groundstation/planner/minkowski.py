@@ -118,7 +118,7 @@ def _face_dimension(vertices: np.ndarray, box: Box, u: np.ndarray, tol: float) -
     face = vertices[proj >= np.max(proj) - tol]
     spans = [face[1:] - face[0]] if len(face) > 1 else []
     extent = box.max_m - box.min_m
-    free = (np.abs(u) <= 1e-12) & (extent > tol)
+    free = (np.abs(u) <= 1e-9) & (extent > tol)
     if np.any(free):
         spans.append(_AXES[free] * extent[free, None])
     if not spans:
