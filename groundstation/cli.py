@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 import signal
 import sys
@@ -46,6 +47,40 @@ def _load(path: str) -> Mission:
 
 def _say(text: str) -> None:
     click.echo(f"{click.style('gcs', fg='cyan')}: {text}")
+
+
+class StatusLine:
+    """A progress line: rewritten in place on a terminal; elsewhere (a log, CI) printed when it says
+    something new, and every :data:`STATUS_REPEAT_S` seconds while it does not."""
+
+    def __init__(self) -> None:
+        self._tty = sys.stderr.isatty()
+        self._shown = False
+        self._last_words = ""
+        self._last_print = -math.inf
+
+    def __call__(self, text: str) -> None:
+        """Show ``text`` (one line, no newline)."""
+        line = f"{click.style('gcs', fg='cyan')}: {text}"
+        if self._tty:
+            click.echo("\r\x1b[K" + line, nl=False, err=True)
+            self._shown = True
+            return
+        words = re.sub(r"\d+ s\b", "", text)  # the ticking seconds alone are not news
+        now = time.monotonic()
+        if words != self._last_words or now - self._last_print >= STATUS_REPEAT_S:
+            click.echo(line, err=True)
+            self._last_words, self._last_print = words, now
+
+    def end(self) -> None:
+        """End the line (a terminal gets its newline)."""
+        if self._tty and self._shown:
+            click.echo("", err=True)
+        self._shown = False
+
+
+STATUS_REPEAT_S = 15.0
+"""Seconds between repeats of an unchanged progress line outside a terminal."""
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -104,7 +139,7 @@ def plan(mission_path: str, phase: str, mode: str | None, out_dir: str) -> None:
     try:
         files = plan_mission(mission, phase, mode)
     except PlannerError as exc:
-        _fail(str(exc), EXIT_BAD_INPUT, "the plan is infeasible or unsafe as posed: change the mission and re-plan")
+        _fail(str(exc), EXIT_BAD_INPUT)
     written = write_plan(Path(out_dir), files)
     _say(f"wrote {len(written)} files to {out_dir}")
 
@@ -150,8 +185,12 @@ def fly(mission: Mission, files, tlog_dir: Path | None, check=lambda: None, time
     """
     from groundstation.mission_control import MissionControl
 
-    mc = MissionControl.connect(mission, tlog_dir, _say, check=check, require_sensors=start_simulator is None,
-                                timeout_s=connect_timeout_s)
+    line = StatusLine()
+    try:
+        mc = MissionControl.connect(mission, tlog_dir, _say, check=check, require_sensors=start_simulator is None,
+                                    timeout_s=connect_timeout_s, progress=line)
+    finally:
+        line.end()
     try:
         n_files = len(files.formation) + len(files.mission)
         with click.progressbar(length=n_files, label="gcs: uploading trajectories", file=sys.stderr) as bar:
@@ -177,7 +216,8 @@ def fly(mission: Mission, files, tlog_dir: Path | None, check=lambda: None, time
 @click.option("--plan", "plan_dir", required=True, type=click.Path(file_okay=False), help="Plan directory from 'gcs plan'.")
 @click.option("--tlogs", "tlog_dir", type=click.Path(file_okay=False), default="tlogs", show_default=True)
 @click.option("--connect-timeout", type=click.FloatRange(min=0.1), default=30.0, show_default=True,
-              help="Seconds to wait for every vehicle's heartbeat and telemetry.")
+              help="Seconds a vehicle may stay silent (one that reports booting may take up to 300 s) and "
+                   "to wait for its telemetry.")
 def dispatch(mission_path: str, plan_dir: str, tlog_dir: str, connect_timeout: float) -> None:
     """Upload a plan to running agents and fly it (formation, mission, land)."""
     from groundstation.errors import GroundStationError
@@ -192,7 +232,8 @@ def dispatch(mission_path: str, plan_dir: str, tlog_dir: str, connect_timeout: f
     try:
         fly(mission, files, Path(tlog_dir), connect_timeout_s=connect_timeout)
     except MissionFailed as exc:
-        _fail(str(exc), EXIT_FAILED, "check the agents' output; 'gcs land MISSION --all' brings everyone down")
+        _fail(str(exc), EXIT_FAILED, "" if exc.step == "connect" else
+              "check the agents' output; 'gcs land MISSION --all' brings everyone down")
     except GroundStationError as exc:
         _fail(str(exc), EXIT_BAD_INPUT)
     _say("mission complete")
@@ -209,7 +250,7 @@ def dispatch(mission_path: str, plan_dir: str, tlog_dir: str, connect_timeout: f
               help="Start neither simlink nor the agents: they run already, share the run folder and the "
                    "simulator waits for RUN/simulator.go (see docker/compose.yaml, docs/docker.md).")
 @click.option("--connect-timeout", type=click.FloatRange(min=0.1), default=60.0, show_default=True,
-              help="Seconds to wait for every agent's heartbeat.")
+              help="Seconds an agent may stay silent (one that reports booting may take up to 300 s).")
 @click.option("--plan", "plan_dir", type=click.Path(file_okay=False), default=None,
               help="Fly this plan directory (from 'gcs plan') instead of planning; with it a lockstep run repeats exactly.")
 @click.option("--no-pin", is_flag=True,
@@ -226,12 +267,9 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     mission = _load(mission_path)
     out = Path(run_dir) if run_dir else Path("runs") / f"{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     layout = SitlLayout(out)
-    out.mkdir(parents=True, exist_ok=True)
     if external:
         _check_external(mission, layout, realtime)
-    shutil.copyfile(mission_path, out / "mission.toml")
-    for made in [] if external else ensure_keys(mission):
-        _say(f"created {made}")
+    # plan first: a mission that cannot be flown leaves no run folder and no keys behind
     if plan_dir is not None:
         from groundstation.planfiles import PlanDirectoryError, read_plan
 
@@ -244,7 +282,11 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
         try:
             files = plan_mission(mission, "all", mode)
         except PlannerError as exc:
-            _fail(str(exc), EXIT_BAD_INPUT, "the plan is infeasible or unsafe as posed: change the mission and re-plan")
+            _fail(str(exc), EXIT_BAD_INPUT)
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(mission_path, out / "mission.toml")
+    for made in [] if external else ensure_keys(mission):
+        _say(f"created {made}")
     write_plan(out / "plan", files)
     duration = files.formation_duration_s() + files.mission_duration_s() + 120.0
 
@@ -287,10 +329,26 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
 def _fly_supervised(mission_path: str, mission: Mission, files: "PlanFiles", layout: "SitlLayout", duration: float,
                     realtime: bool, connect_timeout: float, pin: bool = True) -> tuple["FlightTimes | None", int]:
     """``gcs run``: start the agents and the simulator as children and fly; returns (FlightTimes | None, code)."""
-    from groundstation.sitl import host_cpu_plan, start_agents, start_simulator
-    from groundstation.supervisor import ProcessSupervisor
+    from groundstation.mission_control import MissionFailed
+    from groundstation.sitl import host_cpu_plan, prepare_team, start_agents, start_simulator
+    from groundstation.supervisor import ChildDied, ProcessSupervisor
 
     out = layout.run_dir
+    line = StatusLine()
+    try:
+        took = prepare_team(Path(mission_path), mission, layout,
+                            lambda waited: line(f"preparing flight code (compiled once for the whole team): "
+                                                f"{waited:.0f} s"))
+    except (ChildDied, MissionFailed) as exc:
+        line.end()
+        click.secho(f"gcs: preparing the flight code failed: {exc}", fg="red", err=True)
+        return None, EXIT_FAILED
+    except KeyboardInterrupt:
+        line.end()
+        click.secho("gcs: interrupted while preparing the flight code", fg="yellow", err=True)
+        return None, EXIT_FAILED
+    line.end()
+    _say(f"flight code ready in {took:.0f} s")
     cpus = host_cpu_plan(mission) if pin else None
     with ProcessSupervisor(layout.process_logs_dir) as sup:
         start_agents(sup, Path(mission_path), mission, layout, cpu_plan=cpus)

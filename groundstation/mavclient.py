@@ -46,6 +46,12 @@ from ffcommon.mavftp import FtpErrorCode, FtpMessage, Opcode
 from ffcommon.mavsign import LinkSigning, Verdict, split_frames
 from groundstation.errors import CommandRejected, LinkError, LinkTimeout, UploadError
 
+MAV_STATE_WORDS = {mavlink.MAV_STATE_UNINIT: "uninitialised", mavlink.MAV_STATE_BOOT: "booting",
+                   mavlink.MAV_STATE_CALIBRATING: "calibrating", mavlink.MAV_STATE_STANDBY: "standby",
+                   mavlink.MAV_STATE_ACTIVE: "active", mavlink.MAV_STATE_CRITICAL: "critical (failsafe)",
+                   mavlink.MAV_STATE_EMERGENCY: "emergency", mavlink.MAV_STATE_POWEROFF: "powering off",
+                   mavlink.MAV_STATE_FLIGHT_TERMINATION: "flight termination"}
+"""HEARTBEAT system_status in words."""
 PARAM_INT32 = 6
 HEARTBEAT_PERIOD_S = 1.0
 MAX_STATUSTEXTS = 200
@@ -173,8 +179,12 @@ class VehicleLink:
         self._chunks: dict[int, list[bytes]] = {}
         self.statustexts: list[tuple[float, int, str]] = []
         """(local time, severity, text) of every STATUSTEXT, oldest first (bounded)."""
+        self.datagrams_received = 0
+        """UDP datagrams that arrived from anywhere (MAVLink or not)."""
         self.frames_received = 0
+        """Admitted frames of this vehicle."""
         self.frames_rejected = 0
+        """Frames the signature check refused (any verdict but accepted)."""
         self.time_offset_s: float | None = None
         self._vehicle_times: deque[tuple[float, float]] = deque()
         """Vehicle time minus local monotonic time (s), from :meth:`sync_time`."""
@@ -252,17 +262,35 @@ class VehicleLink:
         Raises
         ------
         LinkTimeout
-            None came within ``timeout_s``.
+            None came within ``timeout_s`` (the message says what did arrive: :meth:`last_report`).
         """
         start = self._clock()
         seen = self._telemetry.heartbeat_at_s
         if self._wait(lambda: self._telemetry.heartbeat_at_s > seen and self._telemetry.heartbeat_at_s >= start,
                       timeout_s):
             return self._telemetry
-        hint = (f"{self.frames_rejected} frames failed the signature check: wrong signing key?" if self.frames_rejected
-                else "is the agent running, and does it hold this signing key?")
-        raise LinkTimeout(self.vehicle_id, f"no heartbeat from udp {self.remote[0]}:{self.remote[1]} "
-                                           f"within {timeout_s:g} s ({hint})")
+        raise LinkTimeout(self.vehicle_id, f"no heartbeat within {timeout_s:g} s: {self.last_report()}")
+
+    def last_report(self) -> str:
+        """What this vehicle last reported, in a few words (for a time-out message): its state with the age of
+        its last heartbeat, or what arrived instead of one (frames with a bad signature, unsigned or
+        replayed frames, datagrams that are not its MAVLink), or that no packet arrived at all."""
+        t = self._telemetry
+        if t.heartbeat_at_s > -math.inf:
+            state = MAV_STATE_WORDS.get(t.system_status, f"state {t.system_status}")
+            return f"{state} (last heartbeat {self._clock() - t.heartbeat_at_s:.1f} s ago)"
+        where = f"udp {self.remote[0]}:{self.remote[1]}"
+        counters = self.signing.verifier.counters if self.signing.verifier is not None else None
+        if counters is not None and counters.rejected:
+            parts = [f"{n} {what}" for n, what in ((counters.bad_signature, "frames with a bad signature"),
+                                                     (counters.unsigned, "unsigned frames"),
+                                                     (counters.replayed, "replayed frames")) if n]
+            return ", ".join(parts) + f" from {where}, no valid heartbeat"
+        if self.frames_received:
+            return f"{self.frames_received} frames from {where} but no heartbeat"
+        if self.datagrams_received:
+            return f"{self.datagrams_received} datagrams from {where}, none of them MAVLink 2 of vehicle {self.vehicle_id}"
+        return f"no packet at all from {where}"
 
     def _drain(self) -> None:
         while True:
@@ -272,6 +300,7 @@ class VehicleLink:
                 return
             except OSError:
                 continue  # ICMP port unreachable while the agent is not up yet
+            self.datagrams_received += 1
             frames, _ = split_frames(data)
             for frame in frames:
                 if self.signing.admit(frame) is not Verdict.ACCEPTED:

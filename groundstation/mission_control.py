@@ -14,6 +14,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from ffcommon import gcslink
 from ffcommon.mission import Mission
 from groundstation.errors import GroundStationError, LinkError
@@ -25,6 +27,9 @@ from groundstation.planfiles import PlanFiles
 PHASE_NAMES = {0: "idle", 1: "armed", 2: "take-off", 3: "hover", 4: "formation", 5: "mission", 6: "at target",
                7: "landing"}
 IDLE, ARMED, TAKEOFF, HOVER, FORMATION, MISSION, HOVER_TARGET, LANDING = range(8)
+BOOT_TIMEOUT_S = 300.0
+"""Longest wall time a vehicle reporting MAV_STATE_BOOT may take to get ready (s): on a cold kernel cache five
+agents compiling at once on two cores take minutes."""
 
 
 class MissionFailed(GroundStationError, RuntimeError):
@@ -81,8 +86,27 @@ class MissionControl:
     @classmethod
     def connect(cls, mission: Mission, tlog_dir: Path | None, say: Callable[[str], None], *,
                 check: Callable[[], None] = lambda: None, timeout_s: float = 60.0,
-                host: str | None = None, require_sensors: bool = True) -> "MissionControl":
-        """Open a signed link to every vehicle and wait for its heartbeat (and sensor-backed telemetry)."""
+                boot_timeout_s: float | None = None, host: str | None = None, require_sensors: bool = True,
+                progress: Callable[[str], None] | None = None) -> "MissionControl":
+        """Open a signed link to every vehicle and wait until each is ready (and has sensor-backed telemetry).
+
+        A vehicle is ready when its heartbeat reports a state past MAV_STATE_BOOT.
+
+        Parameters
+        ----------
+        timeout_s
+            Wall seconds a vehicle may stay silent (no heartbeat at all).
+        boot_timeout_s
+            Wall seconds a vehicle that reports MAV_STATE_BOOT may take to get ready (None:
+            :data:`BOOT_TIMEOUT_S`).
+        progress
+            Called about twice a second with a one-line state of the wait (e.g. a status line).
+
+        Raises
+        ------
+        MissionFailed
+            A vehicle was silent or still booting at its limit; the message says what each one last reported.
+        """
         links: dict[int, VehicleLink] = {}
         try:
             for vid in mission.team.ids:
@@ -93,10 +117,7 @@ class MissionControl:
                 links[vid] = VehicleLink(vid, host or m.host, m.gcs_port,
                                          key=gcs_signing_key(mission, vid), tlog=tlog)
             mc = cls(mission, links, say, check)
-            mc._wait(lambda: all(l.telemetry.heartbeat_at_s > -math.inf for l in links.values()), timeout_s,
-                     "connect", lambda: "no heartbeat from " + mc._lagging(lambda l: l.telemetry.heartbeat_at_s > -math.inf)
-                     + (f"; are their agents running, and do they hold the signing keys of {mission.security.keystore}? "
-                        "An agent silently drops frames signed with another key" if mission.security.signing else ""))
+            mc._await_ready(timeout_s, BOOT_TIMEOUT_S if boot_timeout_s is None else boot_timeout_s, progress)
             if require_sensors:
                 mc._wait(lambda: all(l.telemetry.time_boot_s > 0.2 for l in links.values()), timeout_s, "connect",
                          lambda: "no telemetry with sensor data from " + mc._lagging(lambda l: l.telemetry.time_boot_s > 0.2))
@@ -106,6 +127,36 @@ class MissionControl:
             raise
         say(f"connected to {len(links)} vehicle(s): " + ", ".join(str(v) for v in links))
         return mc
+
+    def _await_ready(self, timeout_s: float, boot_timeout_s: float, progress: Callable[[str], None] | None) -> None:
+        """Wait until every vehicle's heartbeat reports it ready (see :meth:`connect`)."""
+        def heard(link: VehicleLink) -> bool:
+            return link.telemetry.heartbeat_at_s > -math.inf
+
+        def ready(link: VehicleLink) -> bool:
+            return heard(link) and link.telemetry.system_status != mavlink.MAV_STATE_BOOT
+
+        start = time.monotonic()
+        next_progress = start
+        links = self.links
+        while not all(ready(l) for l in links.values()):
+            waited = time.monotonic() - start
+            silent = [l for l in links.values() if not heard(l)]
+            limit = timeout_s if silent else max(timeout_s, boot_timeout_s)
+            if waited > limit:
+                detail = "; ".join(f"vehicle {v}: {l.last_report()}" for v, l in links.items() if not ready(l))
+                raise MissionFailed("connect", f"not every vehicle ready after {limit:g} s: {detail}")
+            if progress is not None and time.monotonic() >= next_progress:
+                next_progress += 0.5
+                n_ready = sum(ready(l) for l in links.values())
+                if len(silent) == len(links):
+                    text = f"waiting for the vehicles' heartbeats: none heard yet, {waited:.0f} s"
+                else:
+                    text = f"preparing flight code: {n_ready}/{len(links)} ready, {waited:.0f} s"
+                    text += f", {len(silent)} not heard yet" if silent else ""
+                progress(text)
+            self.pump()
+            self.check()
 
     def close(self) -> None:
         """Close every link (flushes the tlogs)."""

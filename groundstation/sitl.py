@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 import sys
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +19,11 @@ from ffcommon.mavsign import signing_key_path
 from ffcommon.mission import Mission
 from groundstation.cpu_plan import CpuPlan, plan_cpus
 from groundstation.keys import generate_signing_keys
-from groundstation.supervisor import ProcessSupervisor
+from groundstation.mission_control import MissionFailed
+from groundstation.supervisor import ChildDied, ProcessSupervisor
+
+PREPARE_TIMEOUT_S = 600.0
+"""Longest wall time :func:`prepare_team` waits for the kernels to compile (s); about a minute on two cores."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +91,54 @@ def agent_argv(mission_path: Path, layout: SitlLayout, vehicle_id: int, extra: t
     """Command line of one agent process."""
     return [sys.executable, "-m", "onboard.cli", "--mission", str(mission_path), "--id", str(vehicle_id),
             "--log", str(layout.agents_dir), "--staging", str(layout.staging_dir(vehicle_id)), *extra]
+
+
+def prepare_argvs(mission_path: Path, mission: Mission) -> dict[str, list[str]]:
+    """Command lines that compile the agents' and the simulator's kernels into the kernel cache (one process
+    each; every agent of the team then loads them from there)."""
+    return {"prepare-onboard": [sys.executable, "-m", "onboard.cli", "--mission", str(mission_path),
+                                "--id", str(mission.team.leader), "--prepare-only"],
+            "prepare-simlink": [sys.executable, "-m", "simlink.cli", "--mission", str(mission_path),
+                                "--prepare-only"]}
+
+
+def prepare_team(mission_path: Path, mission: Mission, layout: SitlLayout, progress: Callable[[float], None],
+                 timeout_s: float = PREPARE_TIMEOUT_S) -> float:
+    """Compile the team's kernels once, before the team starts (see :func:`prepare_argvs`).
+
+    Parameters
+    ----------
+    progress
+        Called about twice a second with the wall seconds waited so far.
+    timeout_s
+        Longest wall time the compilation may take (s).
+
+    Returns
+    -------
+    float
+        Wall seconds it took (a second or two when the kernel cache is warm).
+
+    Raises
+    ------
+    ChildDied
+        A preparing process failed.
+    MissionFailed
+        One outlived ``timeout_s`` (it is stopped).
+    """
+    start = time.monotonic()
+    with ProcessSupervisor(layout.process_logs_dir) as sup:
+        for name, argv in prepare_argvs(mission_path, mission).items():
+            sup.start(name, argv)
+        for child in sup.children:
+            while (rc := sup.wait(child.name, 0.5)) is None:
+                waited = time.monotonic() - start
+                if waited > timeout_s:
+                    raise MissionFailed("prepare", f"{child.name} still compiling after {timeout_s:g} s "
+                                                   f"(log: {child.log_path})")
+                progress(waited)
+            if rc != 0:
+                raise ChildDied(child.name, rc, child.log_path, sup.tail(child))
+    return time.monotonic() - start
 
 
 def host_cpu_plan(mission: Mission) -> CpuPlan:

@@ -19,9 +19,11 @@ from __future__ import annotations
 import math
 import select
 import socket
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -39,7 +41,7 @@ from onboard.health import HealthMonitor, HealthStatus
 from onboard.indi import IndiController
 from onboard.observer import LeaderObserver
 from onboard.params import standard_parameters
-from onboard.phases import CommandResult, FailsafeAction, FailsafeSettings, PhaseMachine
+from onboard.phases import CommandResult, FailsafeAction, FailsafeSettings, Phase, PhaseMachine
 from onboard.smc import SmcController
 from onboard.signing import agent_link_signing
 from onboard.zenoh_transport import ConsensusTransport
@@ -82,6 +84,37 @@ class AgentOptions:
     """Wall time without sensor frames after which the simulator link is lost (s)."""
 
 
+def prepare_flight_code(mission: Mission, vehicle_id: int, controller: str,
+                        ) -> tuple[FlightCore, hilwire.SensorFrameDecoder, hilwire.ActuatorEncoder]:
+    """Build one vehicle's flight core and HIL codec, compiling their kernels or loading them from the cache.
+
+    Parameters
+    ----------
+    mission
+        The mission.
+    vehicle_id
+        The vehicle's system id.
+    controller
+        ``"indi"`` or ``"smc"``.
+
+    Returns
+    -------
+    tuple
+        The flight core (initial failsafe settings), the sensor-frame decoder and the actuator encoder.
+    """
+    return (FlightCore(mission, vehicle_id, default_failsafe(mission), controller), hilwire.SensorFrameDecoder(),
+            hilwire.ActuatorEncoder(vehicle_id))
+
+
+class _Prepared(NamedTuple):
+    """What :meth:`Agent.prepare` builds."""
+
+    core: FlightCore
+    decoder: hilwire.SensorFrameDecoder
+    actuators: hilwire.ActuatorEncoder
+    transport: ConsensusTransport | None
+
+
 class Agent:
     """One vehicle's agent; implements the GCS server's ``AgentPort``.
 
@@ -102,79 +135,136 @@ class Agent:
         self.is_leader = vehicle_id == mission.team.leader
         self.period_s = mission.sim.control_period_s
         self.failsafe = default_failsafe(mission)
-        self.core = FlightCore(mission, vehicle_id, self.failsafe, options.controller)
-        """The per-period flight logic (observer, phases, controller, log), shared with in-process harnesses."""
+        self.core: FlightCore | None = None
+        """The per-period flight logic (observer, phases, controller, log), shared with in-process harnesses;
+        built by :meth:`prepare`."""
         self.params = standard_parameters(mission, vehicle_id, self.failsafe)
         self._params_applied = -1
         """``params.version`` the failsafe settings were last derived from."""
-        self.heard_ids = self.core.heard_ids
+        self.heard_ids = mission.graph.neighbours_heard_by(vehicle_id)
         self.meas: Measurement | None = None
         self.now = 0.0
         self.step_index = -1
         self._late: set[int] = set()
         self.stopping = False
+        """Set (e.g. by a signal handler) to end :meth:`prepare` or :meth:`run`."""
         self.neighbour_timeouts = 0
+        """Waits for a neighbour's previous-step sample that ran out (each one a loss of determinism)."""
         self.neighbour_wait_s = 0.5 * mission.sim.lost_timeout_s
         """Longest wall time a follower waits for a neighbour's previous-step sample; below the
         simulator's lost time-out, so a dead neighbour never gets this vehicle declared lost."""
         self._warned_not_ready = False
-        """Waits for a neighbour's previous-step sample that ran out (each one a loss of determinism)."""
-        """Set (e.g. by a signal handler) to end :meth:`run`."""
+        self._decoder: hilwire.SensorFrameDecoder | None = None
+        self._actuators: hilwire.ActuatorEncoder | None = None
+        self.transport: ConsensusTransport | None = None
         self._hil = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         # On one host, stay on loopback; across hosts the simulator's address is not ours: any local one.
         self._hil.bind((options.sim_host if options.sim_host.startswith("127.") else "", 0))
         self._hil.setblocking(False)
         self._sim_addr = (options.sim_host, options.sim_port)
-        self._decoder = hilwire.SensorFrameDecoder()
-        self._actuators = hilwire.ActuatorEncoder(vehicle_id)
         signing = agent_link_signing(mission, vehicle_id, enabled=options.signing)
+        # The GCS link opens first: the vehicle answers (HEARTBEAT, MAV_STATE_BOOT) while prepare() runs.
         self.server = GcsServer(ServerConfig(vehicle_id=vehicle_id, port=options.gcs_port, host=options.gcs_host,
                                              staging_dir=options.staging_dir), self, self.params, signing)
-        self.transport: ConsensusTransport | None = None
-        if options.zenoh and len(mission.team.members) > 1:
-            creds = load_agent_credentials(mission.security.keystore, vehicle_id) if options.zenoh_auth == "mtls" else None
-            self.transport = ConsensusTransport(mission.name, mission.team, mission.graph, vehicle_id, creds,
-                                                lambda: self.now, max_age_s=1.0, auth=options.zenoh_auth,
-                                                reliable=True).open()  # lockstep loses no step
+
+    def prepare(self) -> float | None:
+        """Build what flying needs while the GCS link is served: compiled kernels, HIL codec, zenoh session.
+
+        Compiling on a cold kernel cache takes tens of seconds; meanwhile the
+        GCS server answers (HEARTBEAT with MAV_STATE_BOOT, parameters) and
+        refuses flight commands as temporarily rejected.
+
+        Returns
+        -------
+        float or None
+            Wall seconds it took, or None when :attr:`stopping` was set first.
+
+        Raises
+        ------
+        FormflightError
+            What building failed with (e.g. missing zenoh credentials).
+        """
+        started = time.monotonic()
+        outcome: list[_Prepared | BaseException] = []
+
+        def build() -> None:
+            try:
+                core, decoder, actuators = prepare_flight_code(self.mission, self.vehicle_id, self.options.controller)
+                outcome.append(_Prepared(core, decoder, actuators, self._open_transport()))
+            except BaseException as exc:  # noqa: BLE001 — handed to the main thread, which raises it
+                outcome.append(exc)
+
+        worker = threading.Thread(target=build, name=f"agent-{self.vehicle_id}-prepare", daemon=True)
+        worker.start()
+        fd = self.server.fileno()
+        while worker.is_alive():
+            if self.stopping:
+                return None
+            select.select([fd], [], [], 0.05)
+            self.server.poll()
+        done = outcome[0]
+        if isinstance(done, BaseException):
+            raise done
+        self.transport, self._decoder, self._actuators = done.transport, done.decoder, done.actuators
+        self.core = done.core  # last: the server reports STANDBY from now on
+        took = time.monotonic() - started
+        self.server.statustext(f"flight code ready in {took:.0f} s")
+        return took
+
+    def _open_transport(self) -> ConsensusTransport | None:
+        """The zenoh session of the consensus (None without one)."""
+        opts = self.options
+        if not opts.zenoh or len(self.mission.team.members) <= 1:
+            return None
+        creds = (load_agent_credentials(self.mission.security.keystore, self.vehicle_id)
+                 if opts.zenoh_auth == "mtls" else None)
+        return ConsensusTransport(self.mission.name, self.mission.team, self.mission.graph, self.vehicle_id, creds,
+                                  lambda: self.now, max_age_s=1.0, auth=opts.zenoh_auth,
+                                  reliable=True).open()  # lockstep loses no step
+
+    def _flight(self) -> FlightCore:
+        if self.core is None:
+            raise AgentError(self.vehicle_id, "the flight code is not prepared yet (Agent.prepare)")
+        return self.core
 
     # -- the flight core's parts, by their old names ---------------------------------------------
     @property
     def phases(self) -> PhaseMachine:
         """The phase machine."""
-        return self.core.phases
+        return self._flight().phases
 
     @property
     def controller(self) -> IndiController | SmcController:
         """The tracking controller (INDI or the SMC baseline)."""
-        return self.core.controller
+        return self._flight().controller
 
     @property
     def observer(self) -> LeaderObserver | None:
         """The leader observer (followers, once the first period ran)."""
-        return self.core.observer
+        return self._flight().observer
 
     @property
     def health(self) -> HealthMonitor:
         """The observer-health monitor."""
-        return self.core.health
+        return self._flight().health
 
     @property
     def health_status(self) -> HealthStatus:
         """The latest health verdict."""
-        return self.core.health_status
+        return self._flight().health_status
 
     @property
     def log(self) -> AgentLog:
         """The per-period log."""
-        return self.core.log
+        return self._flight().log
 
     # -- AgentPort -------------------------------------------------------------------------------
     def vehicle_state(self) -> VehicleState:
         """The latest measured state."""
         m = self.meas
-        if m is None:
+        if m is None or self.core is None:
             z = np.zeros(3)
-            return VehicleState(0.0, z, z, np.array([1.0, 0, 0, 0]), z, self.phases.phase, False)
+            return VehicleState(0.0, z, z, np.array([1.0, 0, 0, 0]), z, Phase.IDLE, False, booting=self.core is None)
         return VehicleState(m.time_s, m.position_ned, m.velocity_ned, m.quaternion, m.gyro_frd, self.phases.phase,
                             bool(self.phases.failsafe_reason))
 
@@ -286,7 +376,7 @@ class Agent:
         consensus = self.transport is not None and not self.is_leader
         neighbours = self._neighbours() if consensus else None
         gcs_alive = self.server.gcs_heartbeat_age_s() < self.failsafe.gcs_loss_timeout_s
-        out = self.core.step(meas, neighbours, gcs_alive)
+        out = self._flight().step(meas, neighbours, gcs_alive)
         for text in out.events:
             self.server.statustext(text)
         if self.transport is not None and out.sample is not None:
@@ -304,6 +394,8 @@ class Agent:
         poller = select.poll()
         poller.register(hil_fd, select.POLLIN)
         poller.register(gcs_fd, select.POLLIN)
+        if self._decoder is None or self._actuators is None:
+            raise AgentError(self.vehicle_id, "the flight code is not prepared yet (Agent.prepare)")
         recv, sendto, decode, encode = self._hil.recv, self._hil.sendto, self._decoder.decode, self._actuators.encode
         sim_addr = self._sim_addr
         monotonic = time.monotonic
@@ -374,7 +466,7 @@ class Agent:
             print(f"agent {self.vehicle_id}: {self.step_index + 1} control periods, "
                   f"{self.neighbour_timeouts} neighbour wait time-outs"
                   + (f", last sample heard from {heard}" if heard else ""), flush=True)
-        if self.options.log_dir is not None:
+        if self.options.log_dir is not None and self.core is not None:
             self.log.save(self.options.log_dir / f"agent_{self.vehicle_id}.npz")
         if self.transport is not None:
             self.transport.close()

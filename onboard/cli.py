@@ -10,6 +10,7 @@ import gc
 import signal
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import click
@@ -51,11 +52,15 @@ def _host_port(value: str | None, default_host: str, default_port: int) -> tuple
               help="Run this process (all its threads) on these CPUs, e.g. 1 or 0-1 (SITL on one host).")
 @click.option("--startup-timeout", type=float, default=60.0, show_default=True,
               help="Seconds to wait for the simulator's first sensor frame.")
+@click.option("--prepare-only", is_flag=True,
+              help="Compile the flight code into the kernel cache and exit (gcs run does it once before it "
+                   "starts the agents).")
 @click.option("--sim-timeout", type=float, default=None,
               help="Seconds without sensor frames before the simulator link is lost (default: 10, or the mission's lost_timeout_s + 1 if longer).")
 def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | None, gcs_host: str | None,
          no_signing: bool, controller: str | None, no_zenoh: bool, zenoh_auth: str, staging: str | None,
-         log_dir: str | None, cpu_list: str | None, startup_timeout: float, sim_timeout: float | None) -> None:
+         log_dir: str | None, cpu_list: str | None, startup_timeout: float, prepare_only: bool,
+         sim_timeout: float | None) -> None:
     """Run the agent of vehicle ID: flight-hardware link, GCS server, consensus, control."""
     cpus = None
     if cpu_list is not None:
@@ -63,7 +68,7 @@ def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | No
             cpus = parse_cpu_list(cpu_list)
         except ValueError as exc:
             raise click.BadParameter(str(exc), param_hint="--cpu") from None
-    from onboard.agent import Agent, AgentOptions  # heavy imports after argument checks
+    from onboard.agent import Agent, AgentOptions, prepare_flight_code  # heavy imports after argument checks
 
     try:
         mission = load_mission(mission_path)
@@ -72,6 +77,11 @@ def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | No
         except KeyError:
             raise click.UsageError(f"{mission_path}: no vehicle {vehicle_id} in team.vehicle "
                                    f"(ids {list(mission.team.ids)})") from None
+        if prepare_only:
+            started = time.monotonic()
+            prepare_flight_code(mission, vehicle_id, controller or mission.controller.kind)
+            print(f"onboard: flight code ready in {time.monotonic() - started:.1f} s", flush=True)
+            return
         sim_host, sim_port = _host_port(sim, mission.team.host, member.hil_port)
         staging_dir = Path(staging) if staging else Path(tempfile.gettempdir()) / f"formflight-{mission.name}-v{vehicle_id}"
         options = AgentOptions(
@@ -95,7 +105,18 @@ def main(mission_path: str, vehicle_id: int, sim: str | None, gcs_port: int | No
     signal.signal(signal.SIGINT, stop)
     print(f"onboard: vehicle {vehicle_id} ({'leader' if agent.is_leader else 'follower'}), "
           f"sim {options.sim_host}:{options.sim_port}, GCS udp {options.gcs_host}:{options.gcs_port} "
-          f"({'signed' if options.signing else 'unsigned'}), controller {options.controller}", flush=True)
+          f"({'signed' if options.signing else 'unsigned'}), controller {options.controller}; "
+          "preparing the flight code", flush=True)
+    try:
+        took = agent.prepare()
+    except FormflightError as exc:
+        click.echo(f"onboard: error: {exc}", err=True)
+        agent.close()
+        sys.exit(2)
+    if took is None:
+        agent.close()
+        sys.exit(0)
+    print(f"onboard: vehicle {vehicle_id}: flight code ready in {took:.1f} s", flush=True)
     if cpus is not None:
         # after the zenoh session and the compiled kernels are up, so their threads move too
         try:

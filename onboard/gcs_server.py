@@ -36,7 +36,7 @@ import socket
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -60,6 +60,11 @@ FORCE_MAGIC = 21196.0
 PX4_MODE_AUTO = 4
 PX4_AUTO_LOITER = 3
 PX4_AUTO_LAND = 6
+FLIGHT_COMMANDS = frozenset((
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LAND,
+    mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, mavlink.MAV_CMD_DO_SET_MODE,
+    gcslink.MAV_CMD_FF_START_TRAJECTORY, gcslink.MAV_CMD_FF_FOLLOW_OBSERVER, gcslink.MAV_CMD_FF_SCHEDULE_TAKEOFF))
+"""Commands that act on the vehicle: refused (MAV_RESULT_TEMPORARILY_REJECTED) while it boots."""
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_PEERS = 4
 STATUSTEXT_CHARS = 50
@@ -90,6 +95,9 @@ class VehicleState:
     """Current phase (HEARTBEAT custom_mode)."""
     failsafe: bool = False
     """Whether a failsafe is acting (HEARTBEAT system_status CRITICAL)."""
+    booting: bool = False
+    """Whether the vehicle is still preparing its flight code (HEARTBEAT system_status BOOT; flight
+    commands and trajectory uploads are refused as temporarily rejected)."""
 
 
 class AgentPort(Protocol):
@@ -202,6 +210,9 @@ class GcsServer:
         self._dec = mavlink.MAVLink(None)
         self._dec.robust_parsing = True
         self._peers: dict[tuple[str, int], float] = {}
+        self._mismatched: dict[tuple[str, int], float] = {}
+        """Senders of frames signed with another key (last seen): they get the HEARTBEAT only."""
+        self._next_mismatched = -math.inf
         self._intervals = {mid: 1.0 / hz for mid, hz in config.rates_hz.items() if hz > 0}
         self._due: dict[int, float] = {}
         self._next_due = -math.inf
@@ -265,6 +276,9 @@ class GcsServer:
         now = self._clock()
         if now >= self._next_due and self._peers:
             self._send_due(now)
+        if self._mismatched and now >= self._next_mismatched:
+            self._next_mismatched = now + 1.0
+            self._answer_mismatched(now)
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         """Send a STATUSTEXT to every peer (chunked past 50 characters, MAVLink 2 style)."""
@@ -297,7 +311,10 @@ class GcsServer:
         self.stats.malformed += junk
         handled = 0
         for frame in frames:
-            if self.signing.admit(frame) is not Verdict.ACCEPTED:
+            verdict = self.signing.admit(frame)
+            if verdict is not Verdict.ACCEPTED:
+                if verdict is Verdict.BAD_SIGNATURE:
+                    self._note_mismatched(addr)
                 continue
             try:
                 msg = self._dec.decode(bytearray(frame))
@@ -325,6 +342,15 @@ class GcsServer:
         if new:  # greet a new peer right away: a heartbeat now, not at the next 1 Hz slot
             self._due[mavlink.MAVLINK_MSG_ID_HEARTBEAT] = -math.inf
             self._next_due = -math.inf
+
+    def _note_mismatched(self, addr: tuple[str, int]) -> None:
+        """A sender whose frames carry a signature made with another key gets our (signed) HEARTBEAT at
+        1 Hz and nothing else, so its operator can tell a wrong key from a vehicle that is not there."""
+        if addr in self._peers:
+            return
+        if addr not in self._mismatched and len(self._mismatched) >= MAX_PEERS:
+            self._mismatched.pop(min(self._mismatched, key=self._mismatched.__getitem__))
+        self._mismatched[addr] = self._clock()
 
     def _for_us(self, target_system: int, target_component: int = 0) -> bool:
         return target_system in (0, self.config.vehicle_id) and target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1)
@@ -411,7 +437,8 @@ class GcsServer:
             self.statustext(f"cmd {m.command} {verdict}: {text}", mavlink.MAV_SEVERITY_WARNING)  # type: ignore[attr-defined]
         ack = self._enc.command_ack_encode(m.command, result, 0, int(reason),  # type: ignore[attr-defined]
                                            sender[0], sender[1])
-        self._last_command = (key, now, ack)
+        # a repeat gets the same ACK only if this one was final: after a temporary refusal the retry is tried anew
+        self._last_command = (key, now, ack) if result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED else None
         self._send(ack)
         if result == mavlink.MAV_RESULT_ACCEPTED:
             self._due[mavlink.MAVLINK_MSG_ID_HEARTBEAT] = -math.inf  # report the new phase right after the ACK
@@ -423,6 +450,8 @@ class GcsServer:
 
     def _execute(self, command: int, p: tuple, extra: tuple, is_int: bool) -> tuple[int, int, str]:
         agent = self.agent
+        if command in FLIGHT_COMMANDS and agent.vehicle_state().booting:
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, 0, "booting: the flight code is being prepared"
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
                 return self._verdict(agent.arm())
@@ -544,6 +573,11 @@ class GcsServer:
         if not path.name.endswith(gcslink.TRAJECTORY_SUFFIX):
             return
         ftp_path = "/" + str(path.relative_to(self.ftp.root))
+        if self.agent.vehicle_state().booting:
+            self.last_rejection[ftp_path] = (gcslink.UploadReason.PHASE, "the vehicle was booting; upload it again")
+            self.statustext(f"{ftp_path} rejected: the vehicle is booting; upload it again once it reports STANDBY",
+                            mavlink.MAV_SEVERITY_ERROR)
+            return
         data = path.read_bytes()
         try:
             traj = trajfile.decode(data, expected_vehicle_id=self.config.vehicle_id)
@@ -565,16 +599,25 @@ class GcsServer:
                         f"{traj.polynomial.end_time_s - traj.polynomial.start_time_s:.2f} s, crc {crc:08x}")
 
     # -- send ------------------------------------------------------------------------------------
-    def _send(self, msg: object) -> None:
+    def _send(self, msg: object, to: Iterable[tuple[str, int]] | None = None) -> None:
+        """Sign (on a signed link) and send ``msg`` to ``to``, by default to every peer."""
         self.signing.stamp(self._enc, self._wall())
         buf = msg.pack(self._enc)  # type: ignore[attr-defined]
         self._enc.seq = (self._enc.seq + 1) % 256
-        for peer in self._peers:
+        for peer in self._peers if to is None else to:
             try:
                 self._sock.sendto(buf, peer)
                 self.stats.sent += 1
             except OSError:
                 pass
+
+    def _answer_mismatched(self, now: float) -> None:
+        for addr, seen in list(self._mismatched.items()):
+            if now - seen > self.config.peer_timeout_s or addr in self._peers:
+                del self._mismatched[addr]
+        if not self._mismatched:
+            return
+        self._send(self._telemetry(mavlink.MAVLINK_MSG_ID_HEARTBEAT, self.agent.vehicle_state()), self._mismatched)
 
     def _send_due(self, now: float) -> None:
         for addr, seen in list(self._peers.items()):
@@ -604,7 +647,7 @@ class GcsServer:
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             if s.phase != Phase.IDLE:
                 base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-            status = (mavlink.MAV_STATE_CRITICAL if s.failsafe else
+            status = (mavlink.MAV_STATE_BOOT if s.booting else mavlink.MAV_STATE_CRITICAL if s.failsafe else
                       mavlink.MAV_STATE_ACTIVE if airborne else mavlink.MAV_STATE_STANDBY)
             return enc.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, base,
                                         int(s.phase), status, 3)

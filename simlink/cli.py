@@ -5,6 +5,7 @@
     simlink --mission FILE [--lockstep | --realtime] [--duration S] [--log DIR]
             [--demo-hover] [--vehicles 1,2] [--seed N] [--host H] [--hil-base-port P]
             [--monitor HOST:PORT ...] [--start-timeout S] [--lost-timeout S] [--json OUT]
+    simlink --mission FILE --prepare-only
 
 It opens one HIL port per vehicle (``docs/hil-wire.md``), waits until every
 agent has said hello (lockstep), runs the world for the duration and prints
@@ -28,6 +29,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +44,7 @@ from simlink.groundtruth import GroundTruthLog
 from simlink.hil import EndpointError, HilEndpoint, parse_endpoint
 from simlink.hover_responder import warm_up
 from simlink.lockstep import LOCKSTEP, REALTIME, LinkEvent, LoopSettings, RunAborted, RunResult, StartTimeoutError, run
+from simlink.prepare import prepare
 from simlink.world import World
 
 EXIT_OK = 0
@@ -222,6 +225,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--json", type=Path, help="write the run summary as one flat JSON object")
     ap.add_argument("--cpu", metavar="LIST", help="run this process (all its threads) on these CPUs, e.g. 0 or 0-1")
     ap.add_argument("--quiet", action="store_true", help="no event lines, only the summary")
+    ap.add_argument("--prepare-only", action="store_true",
+                    help="compile the simulator's kernels into the kernel cache and exit (gcs run does it once "
+                         "before it starts a team)")
     ap.set_defaults(mode=LOCKSTEP)
     return ap
 
@@ -294,6 +300,11 @@ def execute(args: argparse.Namespace, signals: _StopSignals | None = None) -> in
     ``signals``, when given, is checked with the run's abort check (see :class:`_StopSignals`).
     """
     mission = load_mission(args.mission)
+    if args.prepare_only:
+        started = time.monotonic()
+        prepare(mission)
+        print(f"simlink: kernels ready in {time.monotonic() - started:.1f} s")
+        return EXIT_OK
     _positive("--duration", args.duration)
     _positive("--start-timeout", args.start_timeout)
     _positive("--lost-timeout", args.lost_timeout)

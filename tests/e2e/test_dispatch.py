@@ -6,6 +6,7 @@ in vehicle time), not the pre-scheduled one of ``gcs run``. Ports 25500-25999.
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -41,7 +42,8 @@ def test_dispatch_flies_a_running_team(tmp_path: Path) -> None:
                                 "--tlogs", str(tmp_path / "wrong_tlogs"), "--connect-timeout", "5"],
                                capture_output=True, text=True, timeout=300)
         assert wrong.returncode == 1 and "Traceback" not in wrong.stderr
-        assert "no heartbeat from vehicle(s) 1, 2, 3, 4, 5" in wrong.stderr and "signing keys" in wrong.stderr
+        for v in mission.team.ids:
+            assert re.search(rf"vehicle {v}: \d+ frames with a bad signature from udp", wrong.stderr), wrong.stderr
         proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "dispatch", str(path), "--plan", str(plan),
                                "--tlogs", str(tmp_path / "tlogs"), "--connect-timeout", "300"],
                               capture_output=True, text=True, timeout=900)

@@ -84,5 +84,18 @@ def test_vehicle_that_never_answers_is_named_exit_1(tmp_path: Path) -> None:
                            "--connect-timeout", "3", "--tlogs", str(tmp_path / "tlogs")],
                           capture_output=True, text=True, timeout=180)
     assert proc.returncode == 1
-    assert "no heartbeat from vehicle(s) 1, 2, 3, 4, 5" in proc.stderr
+    assert "connect: not every vehicle ready after 3 s: " in proc.stderr
+    assert all(f"vehicle {v}: no packet at all from udp 127.0.0.1:{26200 + v}" in proc.stderr for v in range(1, 6))
+    assert "gcs land" not in proc.stderr  # nobody flies: no hint to land them
     assert "Traceback" not in proc.stderr
+
+
+def test_a_run_that_fails_at_planning_leaves_no_run_folder_and_no_keys(tmp_path: Path) -> None:
+    # half a second for the formation phase: more thrust than the vehicle has
+    mission = mission_copy(tmp_path, "case_study.toml", 26300,
+                           {"duration_s = 5.0           # s: formation": "duration_s = 0.5           # s: formation"})
+    proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "run", str(mission), "--out",
+                           str(tmp_path / "run"), "--no-report"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "run").exists() and not (tmp_path / "keys").exists()

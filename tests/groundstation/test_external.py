@@ -92,6 +92,6 @@ def test_external_team_without_agents_fails_after_the_connect_timeout_and_stops_
     proc = _gcs_run(mission, tmp_path / "run", "--connect-timeout", "1", "--no-report")
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr
-    assert "no heartbeat from" in proc.stderr
+    assert "connect: not every vehicle ready after 1 s: vehicle 1: no packet at all from udp 127.0.0.1:29001" in proc.stderr
     assert (tmp_path / "run" / STOP_FILE).exists()
     assert not (tmp_path / "run" / RELEASE_FILE).exists()

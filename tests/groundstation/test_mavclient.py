@@ -131,7 +131,7 @@ def test_a_lost_session_is_resumed_at_the_offset_reached(tmp_path: Path) -> None
 
 def test_nobody_there_is_a_clear_timeout(tmp_path: Path) -> None:
     with VehicleLink(4, "127.0.0.1", 23499, request_timeout_s=0.05, retries=2) as link:
-        with pytest.raises(LinkTimeout, match="no heartbeat from udp 127.0.0.1:23499"):
+        with pytest.raises(LinkTimeout, match="no heartbeat within 0.3 s: no packet at all from udp 127.0.0.1:23499"):
             link.wait_heartbeat(0.3)
         with pytest.raises(LinkTimeout, match="after 3 sends"):
             link.arm()

@@ -34,10 +34,11 @@ class StubAgent:
     def __init__(self) -> None:
         self.calls: list[tuple] = []
         self.phase = Phase.IDLE
+        self.booting = False
 
     def vehicle_state(self) -> VehicleState:
         return VehicleState(12.5, np.array([1.0, 2.0, -3.0]), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),
-                            np.zeros(3), self.phase)
+                            np.zeros(3), self.phase, booting=self.booting)
 
     def _ok(self, *call: object) -> CommandResult:
         self.calls.append(call)
@@ -159,6 +160,27 @@ def test_telemetry_content_and_heartbeat_tracking(rig: Rig) -> None:
     rig.send(rig.mav.timesync_encode(0, 42))
     ts = [m for m in rig.received() if m.get_type() == "TIMESYNC"]
     assert ts and ts[0].tc1 == 12_500_000_000 and ts[0].ts1 == 42
+
+
+def test_a_booting_vehicle_says_so_refuses_flight_commands_and_serves_parameters(rig: Rig, tmp_path: Path) -> None:
+    rig.agent.booting = True
+    rig.send(rig.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, 8, 0, 0, 0, 3))
+    hb = [m for m in rig.received() if m.get_type() == "HEARTBEAT"]
+    assert hb and hb[-1].system_status == mavlink.MAV_STATE_BOOT
+    rig.send(rig.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    msgs = rig.received()
+    acks = [m for m in msgs if m.get_type() == "COMMAND_ACK"]
+    assert [a.result for a in acks] == [mavlink.MAV_RESULT_TEMPORARILY_REJECTED] and rig.agent.calls == []
+    assert any("booting" in m.text for m in msgs if m.get_type() == "STATUSTEXT")
+    rig.send(rig.mav.param_request_read_encode(1, 1, b"MIS_TAKEOFF_ALT", -1))
+    assert [m.param_id for m in rig.received() if m.get_type() == "PARAM_VALUE"] == ["MIS_TAKEOFF_ALT"]
+    rig.agent.booting = False
+    rig.run(1.0)
+    hb = [m for m in rig.received() if m.get_type() == "HEARTBEAT"]
+    assert hb and hb[-1].system_status == mavlink.MAV_STATE_STANDBY
+    rig.send(rig.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    acks = [m for m in rig.received() if m.get_type() == "COMMAND_ACK"]
+    assert [a.result for a in acks] == [mavlink.MAV_RESULT_ACCEPTED] and rig.agent.calls == [("arm",)]
 
 
 def test_a_new_peer_is_greeted_with_a_heartbeat_at_once(rig: Rig) -> None:

@@ -223,10 +223,16 @@ def test_attacks_are_rejected_counted_and_never_disturb_the_real_gcs(tmp_path: P
                 attacker.sendto(frame, target)
             gcs.pump(0.02)
             assert gcs.telemetry.phase == Phase.IDLE and not gcs.telemetry.armed
-        # the attacker learns nothing: it is not a peer, so no telemetry comes back to it
-        time.sleep(0.3)
-        with pytest.raises(BlockingIOError):
-            attacker.recvfrom(4096)
+        # the attacker is not a peer: no telemetry, no ACK comes back to it; for its wrong-key frames it gets
+        # the vehicle's signed HEARTBEAT (1 Hz), which tells an operator with the wrong key what is wrong
+        time.sleep(1.2)
+        answers = []
+        while True:
+            try:
+                answers.extend(mavlink.MAVLink(None).parse_buffer(attacker.recvfrom(4096)[0]) or [])
+            except BlockingIOError:
+                break
+        assert answers and {m.get_type() for m in answers} == {"HEARTBEAT"} and len(answers) <= 3, answers
         # the real GCS keeps full control, and the agent reports the counts in SYS_STATUS
         gcs.arm()
         assert gcs.get_param("SYSID_THISMAV") == 1.0
@@ -249,6 +255,7 @@ def test_gcs_with_the_wrong_key_gets_no_heartbeat(tmp_path: Path) -> None:
     mission_path = make_mission(tmp_path, 23210)
     with ServerProcess(mission_path, 1, tmp_path / "stg"), \
             VehicleLink(1, "127.0.0.1", 23211, key=OTHER_KEY, request_timeout_s=0.1, retries=1) as gcs:
-        with pytest.raises(LinkTimeout, match="signing key"):
+        # the agent answers a wrong-key sender with its signed HEARTBEAT only, which this GCS cannot verify
+        with pytest.raises(LinkTimeout, match=r"no heartbeat within 1.5 s: \d+ frames with a bad signature from"):
             gcs.wait_heartbeat(1.5)
-        assert gcs.frames_received == 0
+        assert gcs.frames_received == 0 and gcs.frames_rejected >= 1
