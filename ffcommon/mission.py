@@ -19,6 +19,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from ffcommon.control_config import ControllerConfig, parse_controller
 from ffcommon.errors import MissionError
+from ffcommon.minkowski import Box, GrownPolytope, Intrusion, configuration_obstacle, point_intrusion
 from ffcommon.observer_config import ObserverConfig, parse_observer
 from ffcommon.tomlreader import TableReader
 
@@ -59,6 +60,11 @@ class VehicleParams:
     """Largest tilt the planner and geofence accept (rad)."""
     max_body_rate_rad_s: float
     """Largest body rate the planner's certificate accepts (rad/s)."""
+
+    @property
+    def body_box(self) -> Box:
+        """The world-aligned box ``±body_half_extent_m`` around the vehicle's centre (what obstacles are kept from)."""
+        return Box.centred(self.body_half_extent_m)
 
     @property
     def max_total_thrust_n(self) -> float:
@@ -243,8 +249,28 @@ class Obstacle:
     """Face offsets (m), shape (F,)."""
 
     def contains(self, p: np.ndarray, margin_m: float = 0.0) -> bool:
-        """Whether point ``p`` lies inside the polytope grown by ``margin_m`` on every face."""
+        """Whether point ``p`` lies inside the polytope with every face pushed out by ``margin_m``.
+
+        Exact for ``margin_m = 0``. For a body's clearance use :meth:`configuration`: pushing the faces
+        alone is not the Minkowski sum and grows spikes at sharp corners.
+        """
         return bool(np.all(self.normals @ np.asarray(p, dtype=float) <= self.offsets + margin_m))
+
+    def configuration(self, occupied: Box) -> GrownPolytope:
+        """Reference points at which the box ``p + occupied`` touches the obstacle: the exact Minkowski sum.
+
+        Parameters
+        ----------
+        occupied
+            Space the checked body takes around its reference point (the vehicle box, or the
+            formation's box around the leader).
+
+        Returns
+        -------
+        GrownPolytope
+            See :func:`ffcommon.minkowski.configuration_obstacle`.
+        """
+        return configuration_obstacle(self.vertices, self.normals, self.offsets, occupied)
 
     @property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -348,6 +374,20 @@ class PlannerSettings:
     """Lower corner of the allowed workspace, NED (m)."""
     workspace_max_m: np.ndarray
     """Upper corner of the allowed workspace, NED (m)."""
+
+
+def formation_envelope(team: Team, vehicle: VehicleParams, planner: PlannerSettings) -> Box:
+    """The box, relative to the leader's reference, that holds every vehicle of the formation (m).
+
+    From the smallest to the largest formation offset on each axis (the leader's zero offset included),
+    widened on every side by the vehicle box and ``planner.tracking_error_bound_m``; the obstacle margin is
+    kept separately. A wedge or a line behind the leader gives a box that reaches back, not forward: it is
+    not symmetric about the leader. The mission-phase planner keeps obstacles from this box, and the loader
+    checks the waypoints with it.
+    """
+    offs = np.array([m.formation_offset_m for m in team.members])
+    pad = vehicle.body_half_extent_m + planner.tracking_error_bound_m
+    return Box(np.min(offs, axis=0) - pad, np.max(offs, axis=0) + pad)
 
 
 @dataclass(frozen=True)
@@ -558,7 +598,7 @@ def parse_mission(data: dict, path: Path) -> Mission:
     security = _parse_security(root.table_reader("security", required=False), path)
     root.finish()
 
-    _check_cross_fields(path, team, vehicle, formation, mission_phase, planner, obstacles)
+    _check_cross_fields(path, team, vehicle, takeoff, formation, mission_phase, planner, obstacles)
     return Mission(path=path, name=name, description=description, sim=sim, vehicle=vehicle, team=team,
                    graph=graph, obstacles=obstacles, takeoff=takeoff, formation=formation,
                    mission_phase=mission_phase, planner=planner, disturbances=disturbances,
@@ -864,26 +904,113 @@ def _parse_security(t: TableReader, path: Path) -> Security:
     return out
 
 
-def _check_cross_fields(path: Path, team: Team, vehicle: VehicleParams, formation: FormationPhase | None,
-                        mission_phase: MissionPhase | None, planner: PlannerSettings,
-                        obstacles: tuple[Obstacle, ...]) -> None:
-    def inside_obstacle(p: np.ndarray) -> str | None:
-        for o in obstacles:
-            if o.contains(p, float(np.max(vehicle.body_half_extent_m))):
-                return o.name
+_AXIS_WORDS = ("+x (north)", "+y (east)", "+z (down)")
+_AXIS_WORDS_NEG = ("-x (south)", "-y (west)", "-z (up)")
+
+
+def _num(value: float) -> str:
+    """``value`` as a person writes it: at most two decimals, no trailing zeros (0.6, 4.1, 22, 0.0012)."""
+    x = float(value)
+    if x != 0.0 and abs(x) < 0.005:
+        return f"{x:.2g}"
+    text = f"{x:.2f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+def _vec(values: np.ndarray) -> str:
+    """A vector as ``[22, 4, -4]``."""
+    return "[" + ", ".join(_num(v) for v in values) + "]"
+
+
+def _direction(normal: np.ndarray) -> str:
+    """A unit direction in words when it is a world axis (``+y (east)``), else as a vector."""
+    k = int(np.argmax(np.abs(normal)))
+    if abs(abs(float(normal[k])) - 1.0) < 1e-9:
+        return _AXIS_WORDS[k] if normal[k] > 0 else _AXIS_WORDS_NEG[k]
+    return "along " + _vec(normal)
+
+
+class _ObstacleCheck:
+    """Fixed points against the obstacles grown exactly by one box and the margin (the planner's point rule).
+
+    The same test as the planner's pre-solve point check (:func:`ffcommon.minkowski.point_intrusion` on the
+    Minkowski sum of each obstacle and the reflected box, plus ``planner.obstacle_margin_m`` beyond every
+    facet), so the loader refuses exactly the fixed points the planner would refuse.
+    """
+
+    def __init__(self, path: Path, obstacles: tuple[Obstacle, ...], box: Box, margin_m: float, what: str) -> None:
+        self.path = path
+        self.obstacles = obstacles
+        self.box = box
+        self.margin_m = margin_m
+        self.what = what
+        self._limits: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(obstacles)
+
+    def first_intrusion(self, p: np.ndarray) -> tuple[Obstacle, Intrusion] | None:
+        """The first obstacle (mission order) within the margin of ``p``, and the way out."""
+        for k, o in enumerate(self.obstacles):
+            grown = self._limits[k]
+            if grown is None:
+                c = o.configuration(self.box)
+                grown = self._limits[k] = (c.normals, c.offsets_m + self.margin_m)
+            hit = point_intrusion(grown[0], grown[1], p)
+            if hit is not None:
+                return o, hit
         return None
 
+    def require_clear(self, field: str, subject: str, p: np.ndarray, note: str = "",
+                      shown: np.ndarray | None = None) -> None:
+        """Raise :class:`MissionError` on ``field`` when ``subject`` at ``p`` lies within an obstacle's margin.
+
+        Parameters
+        ----------
+        field
+            Dotted mission field the error names.
+        subject
+            What the point is, in words (``"waypoint[1]"``).
+        p
+            The checked point, NED (m).
+        note
+            Words written after the point (how it was derived).
+        shown
+            The point written in the message, when it differs from ``p``.
+        """
+        found = self.first_intrusion(p)
+        if found is None:
+            return
+        o, hit = found
+        lo, hi = self.box.min_m, self.box.max_m
+        extent = ", ".join(f"{a} {_num(l)}..{_num(h)}" for a, l, h in zip("xyz", lo, hi))
+        where = _vec(p if shown is None else shown)
+        raise MissionError(str(self.path), field,
+                           f"{subject} at {where}{note} is inside obstacle {o.name!r} grown by {self.what} "
+                           f"({extent} m) and the {_num(self.margin_m)} m margin (planner.obstacle_margin_m): "
+                           f"move it at least {_num(hit.move_m)} m {_direction(hit.direction)}")
+
+
+def _check_cross_fields(path: Path, team: Team, vehicle: VehicleParams, takeoff: Takeoff,
+                        formation: FormationPhase | None, mission_phase: MissionPhase | None,
+                        planner: PlannerSettings, obstacles: tuple[Obstacle, ...]) -> None:
+    """Checks that span tables: fixed points clear of obstacles, formation separations, the first waypoint.
+
+    A vehicle's fixed points (where it stands, its hover point after take-off, its formation point) are
+    checked with the vehicle box, the leader's waypoints with the whole formation's box
+    (:func:`formation_envelope`), both plus ``planner.obstacle_margin_m`` beyond the exact growth: the
+    rule of the planner's own point checks.
+    """
+    alone = _ObstacleCheck(path, obstacles, vehicle.body_box, planner.obstacle_margin_m, "the vehicle box")
     for i, m in enumerate(team.members):
-        hit = inside_obstacle(m.initial_position_m + np.array([0.0, 0.0, -1e-3]))
-        if hit:
-            raise MissionError(str(path), f"team.vehicle[{i}].initial_position_m", f"vehicle {m.id} starts inside obstacle {hit!r}")
+        alone.require_clear(f"team.vehicle[{i}].initial_position_m", f"vehicle {m.id}'s start",
+                            m.initial_position_m + np.array([0.0, 0.0, -1e-3]), shown=m.initial_position_m)
+    for i, m in enumerate(team.members):
+        alone.require_clear(f"team.vehicle[{i}].initial_position_m", f"vehicle {m.id}'s hover point",
+                            np.array([m.initial_position_m[0], m.initial_position_m[1], -takeoff.altitude_m]),
+                            note=f" (above its start, at takeoff.altitude_m {_num(takeoff.altitude_m)} m)")
     if formation is not None:
-        for i, m in enumerate(team.members):
-            p = formation.leader_position_m + m.formation_offset_m
-            hit = inside_obstacle(p)
-            if hit:
-                raise MissionError(str(path), "formation_phase.leader_position_m",
-                                   f"vehicle {m.id}'s formation point {list(p)} is inside obstacle {hit!r}")
+        for m in team.members:
+            alone.require_clear("formation_phase.leader_position_m", f"vehicle {m.id}'s formation point",
+                                formation.leader_position_m + m.formation_offset_m,
+                                note=f" (leader_position_m + its formation offset {_vec(m.formation_offset_m)})")
         offs = [m.formation_offset_m for m in team.members]
         sep = planner.vehicle_separation_m
         for a in range(len(offs)):
@@ -893,11 +1020,10 @@ def _check_cross_fields(path: Path, team: Team, vehicle: VehicleParams, formatio
                                        f"vehicles {team.members[a].id} and {team.members[b].id} are closer in formation "
                                        f"than planner.vehicle_separation_m {list(sep)} on every axis")
     if mission_phase is not None:
+        team_box = _ObstacleCheck(path, obstacles, formation_envelope(team, vehicle, planner),
+                                  planner.obstacle_margin_m, "the formation's box around the leader")
         for k, w in enumerate(mission_phase.waypoints):
-            hit = inside_obstacle(w.position_m)
-            if hit:
-                raise MissionError(str(path), f"mission_phase.waypoint[{k}].position_m",
-                                   f"waypoint {list(w.position_m)} is inside obstacle {hit!r}")
+            team_box.require_clear(f"mission_phase.waypoint[{k}].position_m", f"waypoint[{k}]", w.position_m)
         if formation is not None and not np.allclose(mission_phase.waypoints[0].position_m, formation.leader_position_m):
             raise MissionError(str(path), "mission_phase.waypoint[0].position_m",
                                "the first mission waypoint must equal formation_phase.leader_position_m")

@@ -12,7 +12,7 @@ Checks (per vehicle, per segment):
 
 * obstacles: ``max_f (n_f·p − c_f) ≥ margin`` over the facets ``(n_f, c_f)``
   of the obstacle grown exactly by the checked box (the Minkowski sum with
-  its bevel planes, :mod:`minkowski`; the vehicle box in the formation
+  its bevel planes, :mod:`ffcommon.minkowski`; the vehicle box in the formation
   phase, the whole formation's box + tracking-error bound around the leader
   in the mission phase);
 * pairs: ``max_a (|p_ia − p_ja| − d_a) ≥ 0``;

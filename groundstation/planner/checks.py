@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from ffcommon.frames import GRAVITY_M_S2
+from ffcommon.minkowski import Box, point_intrusion
 from ffcommon.mission import Obstacle
 from groundstation.planner.errors import (FormationSeparationError, PlanInfeasibleError, ThrustLimitError,
                                           WaypointInObstacleError)
-from groundstation.planner.minkowski import Box, configuration_obstacle
 from groundstation.planner.model import ObstacleSpec, PlanningProblem
 from groundstation.planner.wording import num, vec
 
@@ -40,7 +40,7 @@ def grow_obstacles(obstacles: tuple[Obstacle, ...], box: Box, margin_m: float) -
     """
     out = []
     for o in obstacles:
-        c = configuration_obstacle(o.vertices, o.normals, o.offsets, box)
+        c = o.configuration(box)
         out.append(ObstacleSpec(o.name, c.normals, c.offsets_m, c.offsets_m + margin_m, c.n_faces))
     return tuple(out)
 
@@ -48,17 +48,16 @@ def grow_obstacles(obstacles: tuple[Obstacle, ...], box: Box, margin_m: float) -
 def check_points_clear(problem: PlanningProblem, points: list[tuple[str, np.ndarray]]) -> None:
     """Raise :class:`WaypointInObstacleError` for the first fixed point inside a grown obstacle.
 
-    The error names the shortest way out: the nearest facet of the grown obstacle and how far beyond it the
+    The rule is :func:`ffcommon.minkowski.point_intrusion`, the one the mission loader applies too. The
+    error names the shortest way out: the nearest facet of the grown obstacle and how far beyond it the
     point must move.
     """
     for where, p in points:
         for obs in problem.obstacles:
-            short = obs.grown_offsets_m - obs.normals @ p
-            if np.all(short >= -1e-9):
-                f = int(np.argmin(short))
+            hit = point_intrusion(obs.normals, obs.grown_offsets_m, p)
+            if hit is not None:
                 raise WaypointInObstacleError(where, obs.name, tuple(float(x) for x in p), problem.phase, problem.box,
-                                              problem.margin_m, float(max(short[f], 0.0)),
-                                              tuple(float(x) for x in obs.normals[f]))
+                                              problem.margin_m, hit.move_m, tuple(float(x) for x in hit.direction))
 
 
 def check_points_in_workspace(problem: PlanningProblem, points: list[tuple[str, np.ndarray]]) -> None:

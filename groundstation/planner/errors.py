@@ -17,7 +17,7 @@ from groundstation.planner.wording import checked_box, direction, interval, num,
 
 if TYPE_CHECKING:
     from groundstation.planner.certificate import Certificate, Violation
-    from groundstation.planner.minkowski import Box
+    from ffcommon.minkowski import Box
 
 
 class PlannerError(GroundStationError):

@@ -8,7 +8,6 @@ from ffcommon.mission import Mission
 from groundstation.planner.checks import (check_points_clear, check_points_in_workspace, check_separated,
                                           check_thrust_time, grow_obstacles, unwrap_yaw)
 from groundstation.planner.driver import solve_problem
-from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from groundstation.planner.plan import Plan
 
@@ -48,7 +47,7 @@ def formation_problem(mission: Mission) -> PlanningProblem:
         tasks.append(VehicleTask(member.id, weight, pos, unwrap_yaw(yaw)))
         starts.append(start)
         ends.append(end)
-    box = Box.centred(mission.vehicle.body_half_extent_m)
+    box = mission.vehicle.body_box
     problem = PlanningProblem(
         phase="formation", durations_s=durations, order=pl.order, pieces_per_segment=pl.samples_per_interval,
         tasks=tuple(tasks), obstacles=grow_obstacles(mission.obstacles, box, pl.obstacle_margin_m),

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ffcommon.mission import Mission
+from ffcommon.minkowski import Box
+from ffcommon.mission import Mission, formation_envelope
 from groundstation.planner.checks import (check_points_clear, check_points_in_workspace, check_thrust_time,
                                           grow_obstacles, unwrap_yaw)
 from groundstation.planner.driver import solve_problem
 from groundstation.planner.errors import PlanInfeasibleError
-from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from groundstation.planner.plan import Plan
 from groundstation.planner.wording import box_extent, num, vec
@@ -18,15 +18,13 @@ from groundstation.planner.wording import box_extent, num, vec
 def formation_box(mission: Mission) -> Box:
     """The box, relative to the leader's reference, that holds every vehicle of the formation (m).
 
-    From the smallest to the largest formation offset on each axis (the
-    leader's zero offset included), widened on every side by the vehicle box
-    and the tracking-error bound; the obstacle margin is added separately.
-    A wedge or a line behind the leader gives a box that reaches back, not
-    forward: it is not symmetric about the leader.
+    :func:`ffcommon.mission.formation_envelope` of the mission (the loader checks the waypoints with the
+    same box): from the smallest to the largest formation offset on each axis (the leader's zero offset
+    included), widened on every side by the vehicle box and the tracking-error bound; the obstacle margin is
+    added separately. A wedge or a line behind the leader gives a box that reaches back, not forward: it is
+    not symmetric about the leader.
     """
-    offs = np.array([m.formation_offset_m for m in mission.team.members])
-    pad = mission.vehicle.body_half_extent_m + mission.planner.tracking_error_bound_m
-    return Box(np.min(offs, axis=0) - pad, np.max(offs, axis=0) + pad)
+    return formation_envelope(mission.team, mission.vehicle, mission.planner)
 
 
 def mission_problem(mission: Mission) -> PlanningProblem:

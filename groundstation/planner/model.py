@@ -27,9 +27,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from ffcommon.minkowski import Box
 from ffcommon.mission import VehicleParams
 from groundstation.planner import bernstein
-from groundstation.planner.minkowski import Box
 
 AXES = 3
 """Position axes x, y, z."""
@@ -70,7 +70,7 @@ class ObstacleSpec:
     """An obstacle as the planner sees it: the exact set of planned points at which the checked box touches it.
 
     That set is the Minkowski sum of the obstacle and the reflected box
-    (:func:`groundstation.planner.minkowski.configuration_obstacle`): the
+    (:func:`ffcommon.minkowski.configuration_obstacle`): the
     obstacle's faces pushed out by the box's support, plus the bevel planes
     at its corners and edges. Every facet is one option of the obstacle's
     disjunctions; the margin is kept beyond each facet.

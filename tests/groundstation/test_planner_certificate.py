@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from ffcommon.frames import GRAVITY_M_S2
+from ffcommon.minkowski import Box
 from ffcommon.mission import Obstacle, load_mission
 from ffcommon.polynomial import PiecewisePolynomial
 from groundstation.planner.certificate import certify
 from groundstation.planner.checks import grow_obstacles
-from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from tests.groundstation.planner_dense_check import dense
 

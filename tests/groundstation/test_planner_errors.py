@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ffcommon.errors import FormflightError
+from ffcommon.errors import FormflightError, MissionError
+from ffcommon.minkowski import Box
 from ffcommon.mission import Obstacle, load_mission
 from groundstation.errors import GroundStationError
 from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner
@@ -22,7 +23,6 @@ from groundstation.planner.driver import solve_problem
 from groundstation.planner.errors import (CertificateFailedError, FormationSeparationError, NoFeasibleChoiceError,
                                           NoPassageError, PlanInfeasibleError, PlannerError, ThrustLimitError,
                                           WaypointInObstacleError)
-from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from groundstation.planner.wording import num
 
@@ -44,8 +44,18 @@ def test_error_hierarchy() -> None:
 
 
 def test_waypoint_inside_the_grown_obstacle(tmp_path: Path) -> None:
-    # (19, 1) is clear of the bare wall (x 14..16) for one vehicle, but the formation box reaches it.
-    mission = load_mission(_variant(tmp_path, "position_m = [22.0, 4.0, -4.0]", "position_m = [19.0, 1.0, -4.0]"))
+    # (19, 1) is clear of the bare wall (x 14..16) for one vehicle, but the formation box reaches it. The mission
+    # loader applies the planner's point rule, so the file is refused on load with the same way out ...
+    with pytest.raises(MissionError) as refused:
+        load_mission(_variant(tmp_path, "position_m = [22.0, 4.0, -4.0]", "position_m = [19.0, 1.0, -4.0]"))
+    assert refused.value.field == "mission_phase.waypoint[1].position_m"
+    assert "'wall_west'" in str(refused.value) and "move it at least 1.2 m +y (east)" in str(refused.value)
+    # ... and a mission changed in code (which skips the loader) is refused by the planner's pre-solve check.
+    case = load_mission(CASE)
+    assert case.mission_phase is not None
+    wps = list(case.mission_phase.waypoints)
+    wps[1] = dataclasses.replace(wps[1], position_m=np.array([19.0, 1.0, -4.0]))
+    mission = dataclasses.replace(case, mission_phase=dataclasses.replace(case.mission_phase, waypoints=tuple(wps)))
     with pytest.raises(WaypointInObstacleError) as err:
         MissionPhasePlanner(mission).plan()
     assert err.value.where == "mission_phase.waypoint[1]"
@@ -94,14 +104,22 @@ def test_time_too_short_found_by_the_certificate(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_benchmark_script_reports_a_user_error_without_traceback(tmp_path: Path) -> None:
-    bad = _variant(tmp_path, "position_m = [22.0, 4.0, -4.0]", "position_m = [19.0, 1.0, -4.0]")
+    # a planner error: a JSON record with the reason
+    bad = _variant(tmp_path, "duration_s = 5.0           # s: formation reached",
+                   "duration_s = 0.5           # s: formation reached")
     out = tmp_path / "r.json"
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "planning.py"), "--mission", str(bad),
-                           "--phase", "mission", "--json", str(out)], capture_output=True, text=True, timeout=300)
+                           "--phase", "formation", "--json", str(out)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr + proc.stdout
     rec = json.loads(out.read_text())
-    assert rec["certified"] is False and rec["error"] == "waypoint_in_obstacle"
+    assert rec["certified"] is False and rec["error"] == "time_too_short"
+    # a waypoint inside the grown wall is refused on load (the loader applies the planner's point rule)
+    inside = _variant(tmp_path, "position_m = [22.0, 4.0, -4.0]", "position_m = [19.0, 1.0, -4.0]")
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "planning.py"), "--mission", str(inside),
+                           "--phase", "mission"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "mission_phase.waypoint[1].position_m" in proc.stderr
+    assert "Traceback" not in proc.stderr
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "planning.py"), "--mission",
                            str(tmp_path / "missing.toml"), "--phase", "mission"], capture_output=True, text=True,
                           timeout=300)

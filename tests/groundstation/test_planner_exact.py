@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ffcommon.minkowski import Box
 from ffcommon.mission import Obstacle, load_mission
 from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner, formation_problem
 from groundstation.planner import qp
 from groundstation.planner.checks import grow_obstacles
-from groundstation.planner.minkowski import Box
 from groundstation.planner.errors import SolverTimeoutError, SolverUnavailableError
 from groundstation.planner.exact import EXACT_EPS_M, solve_exact
 from groundstation.planner.fast import solve_fast

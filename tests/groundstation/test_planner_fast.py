@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ffcommon.minkowski import Box
 from ffcommon.mission import load_mission
 from ffcommon.polynomial import bernstein_to_monomial_matrix
 from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner, Plan, formation_box
 from groundstation.planner.checks import grow_obstacles
-from groundstation.planner.minkowski import Box
 from tests.groundstation.planner_dense_check import assert_dense_safe, box_clearance, dense
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
@@ -156,6 +156,10 @@ def test_formation_around_an_obstacle_in_the_leaders_way(tmp_path: Path) -> None
     text = (MISSIONS / "case_study.toml").read_text(encoding="utf-8")
     block = '[[obstacles]]\nname = "crate"\nbox_min_m = [2.5, -1.0, -10.0]\nbox_max_m = [3.5, 1.0, 0.0]\n\n'
     text = text.replace('[[obstacles]]\nname = "wall_west"', block + '[[obstacles]]\nname = "wall_west"', 1)
+    # a formation-only mission: the crate is inside the formation's box at the first waypoint, so the loader
+    # (like the mission-phase planner) would refuse the mission phase
+    start, end = text.index("[mission_phase]\n"), text.index("[planner]\n")
+    text = text[:start] + text[end:]
     path = tmp_path / "crate.toml"
     path.write_text(text, encoding="utf-8")
     mission = load_mission(path)

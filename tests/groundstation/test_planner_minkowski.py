@@ -9,6 +9,7 @@ certificate).
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -16,13 +17,15 @@ import pytest
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull
 
-from ffcommon.mission import Obstacle, load_mission
+from ffcommon.minkowski import Box, configuration_obstacle, facet_gaps
+from ffcommon.errors import MissionError
+from ffcommon.mission import Obstacle, load_mission, parse_mission
 from ffcommon.polynomial import PiecewisePolynomial
 from groundstation.planner.certificate import certify
 from groundstation.planner.checks import check_points_clear, grow_obstacles
 from groundstation.planner.errors import WaypointInObstacleError
 from groundstation.planner.fast import solve_fast
-from groundstation.planner.minkowski import Box, configuration_obstacle, facet_gaps
+from groundstation.planner.mission import mission_problem
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from tests.groundstation.planner_dense_check import box_clearance
 
@@ -205,3 +208,54 @@ def test_a_path_grazing_a_wedge_tip_is_the_unconstrained_optimum(vehicle) -> Non
     assert res.detail == "unconstrained optimum satisfies every disjunction"
     old = WEDGE.offsets + np.abs(WEDGE.normals) @ np.full(3, 0.4) + 0.1
     assert np.all(WEDGE.normals @ np.array([-1.0, 0.0, -4.0]) <= old)  # inside the old, spiked growth
+
+
+def _case_data(lone: bool) -> dict:
+    with (MISSIONS / "case_study.toml").open("rb") as f:
+        data = tomllib.load(f)
+    if lone:  # only the leader: the formation's box is 0.4 + 0.2 = ±0.6 m
+        data["team"]["vehicle"] = data["team"]["vehicle"][:1]
+        del data["graph"]
+    return data
+
+
+@pytest.mark.parametrize("lone", [False, True], ids=["case-study", "lone-leader"])
+@pytest.mark.parametrize("obstacle", SHAPES, ids=[s.name for s in SHAPES])
+def test_the_mission_loader_refuses_exactly_the_waypoints_the_planner_refuses(tmp_path: Path, obstacle: Obstacle,
+                                                                               lone: bool) -> None:
+    # One point rule for both (ffcommon.minkowski.point_intrusion on the same exact growth, box and margin):
+    # a waypoint loads iff the mission-phase planner's pre-solve check lets it through, at random points around
+    # the sharp shapes and 0.1 mm either side of the boundary straight out from their tips.
+    shift = np.array([25.0, -12.0, 0.0])  # away from the case study's fixed points
+    data = _case_data(lone)
+    data["obstacles"] = [{"name": obstacle.name, "vertices_m": (obstacle.vertices + shift).tolist()}]
+    base = parse_mission(data, tmp_path / "base.toml")
+    problem = mission_problem(base)
+    box, margin = problem.box, problem.margin_m
+    rng = np.random.default_rng(11)
+    lo, hi = obstacle.bounds
+    points = list(rng.uniform(lo + shift + box.min_m - 1.0, hi + shift + box.max_m + 1.0, size=(24, 3)))
+    # the -x-most vertex: beyond it along -x the box touches the shape when its +x face reaches the vertex
+    tip = obstacle.vertices[np.argmin(obstacle.vertices[:, 0])] + shift
+    expected: list[bool | None] = [None] * len(points)
+    for eps in (1e-4, -1e-4):
+        points.append(tip - np.array([box.max_m[0] + margin + eps, 0.0, 0.0]))
+        expected.append(eps > 0.0)
+    verdicts = set()
+    for p, want in zip(points, expected):
+        try:
+            check_points_clear(problem, [("mission_phase.waypoint[1]", p)])
+            planner_ok = True
+        except WaypointInObstacleError:
+            planner_ok = False
+        data["mission_phase"]["waypoint"][1]["position_m"] = p.tolist()
+        try:
+            parse_mission(data, tmp_path / "moved.toml")
+            loader_ok = True
+        except MissionError as exc:
+            assert exc.field == "mission_phase.waypoint[1].position_m", exc
+            loader_ok = False
+        assert loader_ok == planner_ok, (p, loader_ok, planner_ok)
+        assert want is None or planner_ok == want, (p, want)
+        verdicts.add(planner_ok)
+    assert verdicts == {True, False}

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ffcommon.minkowski import Box
 from ffcommon.mission import load_mission
 from groundstation.planner import bernstein
 from groundstation.planner.driver import solve_problem
-from groundstation.planner.minkowski import Box
 from groundstation.planner.model import PlanningProblem, VehicleTask, equality_constraints
 
 CASE = Path(__file__).resolve().parents[2] / "missions" / "case_study.toml"
