@@ -317,7 +317,8 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     for key in ("formation_error_m", "reconstruction_error_m", "reconstruction_time_s", "min_separation_m",
                 "min_obstacle_clearance_m", "collisions", "leader_e_p_rms", "all_in_target"):
         if key in metrics:
-            _say(f"  {key} = {metrics[key]}")
+            value = metrics[key]
+            _say(f"  {key} = {value:.3g}" if isinstance(value, float) else f"  {key} = {value}")
     if not no_report:
         from groundstation.report import write_report
 
