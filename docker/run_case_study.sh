@@ -3,24 +3,27 @@
 #
 #   docker/run_case_study.sh [--keep] [--no-build]
 #
-# 1. base image: $FF_BASE_IMAGE if set, else local/debian:bookworm, made with
-#    debootstrap from the Debian mirror apt already uses when it is missing
-#    (no image registry is reachable on the CI machine);
-# 2. builds the formflight image from this checkout (--network host);
-# 3. writes the case-study mission with ports 28000-28999 and its keystore in
-#    the shared folder, runs docker/compose.yaml: keys, simlink-gate, five
-#    onboard agents, then `gcs run --external-team` in the foreground;
+# 1. base image: $FF_BASE_IMAGE if set, else local/debian:bookworm, made by
+#    docker/make_base_image.sh (debootstrap) unless it is there already (no
+#    image registry is reachable on the CI machine);
+# 2. builds the image with the compose file's build section (`build init`,
+#    network host, BASE_IMAGE from FF_BASE_IMAGE);
+# 3. writes the case-study mission with ports 28000-28999 and keystore
+#    /ffrun/keys into a fresh shared folder (owned by the image's uid 10001),
+#    then runs docker/compose.yaml's services: init (keys), simlink-gate and
+#    five onboard agents, then `gcs run --external-team` in the foreground;
 # 4. checks the metrics the e2e test checks (formation error <= 1e-3 m, no
 #    collision, reconstruction < 1e-3 m within 2 s, all in target, leader
-#    e_p RMS <= 0.0372 m, no vehicle lost);
+#    e_p RMS <= 0.0372 m, no vehicle lost) and that every agent and simlink
+#    passed a healthcheck (docker/healthcheck.py);
 # 5. removes the containers (always) and, unless --keep, the shared folder.
 # --no-build flies an existing $FF_IMAGE instead of steps 1-2.
 #
 # Environment: FF_BASE_IMAGE (base image), FF_IMAGE (tag to build, default
 # formflight:case-study), FF_DEBIAN_MIRROR (debootstrap mirror), FF_DATA
 # (shared folder, default a fresh temporary one), FF_PORT_BASE (default 28000:
-# HIL +i, GCS +100+i, zenoh +200+i), FF_DOCKER_JSON (write the step timings
-# and the metrics there as one flat JSON object).
+# HIL +i, GCS +100+i, zenoh +200+i), FF_DOCKER_JSON (write the step timings,
+# the image size, the health results and the metrics there as one flat JSON object).
 # Exit codes: 0 pass, 1 a metric failed or a step failed, 2 usage,
 # 3 no Docker engine reachable.
 set -euo pipefail
@@ -33,7 +36,7 @@ for arg in "$@"; do
     case "$arg" in
         --keep) keep=1 ;;
         --no-build) build=0 ;;
-        -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,29p' "$0"; exit 0 ;;
         *) echo "run_case_study: unknown argument '$arg' (try --help)" >&2; exit 2 ;;
     esac
 done
@@ -104,39 +107,22 @@ cleanup() {
 }
 trap cleanup EXIT
 
-debian_mirror() {
-    if [ -n "${FF_DEBIAN_MIRROR:-}" ]; then echo "$FF_DEBIAN_MIRROR"; return; fi
-    local uri=""
-    if [ -f /etc/apt/sources.list.d/debian.sources ]; then
-        uri="$(awk '/^URIs:/ {print $2; exit}' /etc/apt/sources.list.d/debian.sources)"
-    fi
-    if [ -z "$uri" ] && [ -f /etc/apt/sources.list ]; then
-        uri="$(awk '$1 == "deb" && $0 !~ /security/ {print $2; exit}' /etc/apt/sources.list)"
-    fi
-    echo "${uri:-http://deb.debian.org/debian}"
-}
-
 # 1. base image
 if [ "$build" -eq 0 ]; then
     docker image inspect "$image" >/dev/null 2>&1 || die "--no-build: no image $image"
     timing[base_image]=0
-elif [ -z "${FF_BASE_IMAGE:-}" ] && ! docker image inspect "$base" >/dev/null 2>&1; then
-    command -v debootstrap >/dev/null || die "debootstrap is not installed (apt-get install debootstrap)"
+elif [ -z "${FF_BASE_IMAGE:-}" ]; then
     begin base_image
-    rootfs="$(mktemp -d /tmp/ff-rootfs.XXXXXX)"
-    mirror="$(debian_mirror)"
-    say "debootstrap bookworm from $mirror"
-    if ! debootstrap --variant=minbase bookworm "$rootfs" "$mirror" >"$data/debootstrap.log" 2>&1; then
-        rm -rf "$rootfs"
-        die "debootstrap failed, see $data/debootstrap.log"
-    fi
-    tar -C "$rootfs" -c . | docker import - "$base" >/dev/null
-    rm -rf "$rootfs"
+    FF_BASE_LOG="$data/debootstrap.log" bash "$here/make_base_image.sh" "$base" \
+        || die "making the base image $base failed, see $data/debootstrap.log"
     end base_image
 else
     timing[base_image]=0
-    say "base image $base present"
+    docker image inspect "$base" >/dev/null 2>&1 || say "base image $base is not here: the build pulls it"
 fi
+export FF_BASE_IMAGE="$base"
+
+dc=("${compose[@]}" -p "$project" -f "$here/compose.yaml")
 
 # 2. the formflight image (pip behind a TLS-intercepting proxy needs its CA bundle)
 for bundle in "${PIP_CERT:-}" "${SSL_CERT_FILE:-}"; do
@@ -147,15 +133,23 @@ for bundle in "${PIP_CERT:-}" "${SSL_CERT_FILE:-}"; do
 done
 if [ "$build" -eq 1 ]; then
     begin image_build
-    DOCKER_BUILDKIT=0 docker build --network host --build-arg "BASE_IMAGE=$base" -t "$image" "$root" \
-        >"$data/build.log" 2>&1 || die "docker build failed, see $data/build.log"
+    # the classic builder: the engine's BuildKit is not needed, and a client without buildx refuses it
+    DOCKER_BUILDKIT=0 COMPOSE_DOCKER_CLI_BUILD=0 "${dc[@]}" build init >"$data/build.log" 2>&1 \
+        || die "building the image failed, see $data/build.log"
     end image_build
 else
     timing[image_build]=0
 fi
 rm -f "$ca_copy"
+image_bytes="$(docker image inspect --format '{{.Size}}' "$image")"
+say "image $image: $(( image_bytes / 1000000 )) MB"
 
-# 3. the case study in containers
+# 3. the case study in containers; the shared folder belongs to the image's user (uid 10001)
+if [ "$(id -u)" -eq 0 ]; then
+    chown 10001:10001 "$data"
+else
+    chmod 0777 "$data"  # cannot chown: let uid 10001 write (removing its files may then need root)
+fi
 sed -e "s/^hil_base_port = .*/hil_base_port = $port/" \
     -e "s/^gcs_base_port = .*/gcs_base_port = $((port + 100))/" \
     -e "s/^zenoh_base_port = .*/zenoh_base_port = $((port + 200))/" \
@@ -166,13 +160,13 @@ for key in "hil_base_port = $port" "gcs_base_port = $((port + 100))" "zenoh_base
     grep -qx "$key" "$data/case_study.toml" || die "could not set '$key' in the mission copy"
 done
 
-dc=("${compose[@]}" -p "$project" -f "$here/compose.yaml")
-begin keys
-"${dc[@]}" run -T --no-deps keys >"$data/keys.log" 2>&1 || die "gcs keys failed, see $data/keys.log"
-end keys
+team=(simlink agent-1 agent-2 agent-3 agent-4 agent-5)
+begin init
+"${dc[@]}" run -T --no-deps init >"$data/init.log" 2>&1 || die "ffrun-init (gcs keys) failed, see $data/init.log"
+end init
 begin start_team
 touch "$data/compose.ps"
-"${dc[@]}" up -d --no-deps simlink agent-1 agent-2 agent-3 agent-4 agent-5 >"$data/up.log" 2>&1 \
+"${dc[@]}" up -d --no-deps "${team[@]}" >"$data/up.log" 2>&1 \
     || die "starting simlink and the agents failed, see $data/up.log"
 end start_team
 begin flight
@@ -182,11 +176,15 @@ end flight
 [ "$gcs_rc" -eq 0 ] || die "the GCS container exited with $gcs_rc"
 
 begin team_exit
-for svc in simlink agent-1 agent-2 agent-3 agent-4 agent-5; do
+: >"$data/health.tsv"
+for svc in "${team[@]}"; do
     cid="$("${dc[@]}" ps -a -q "$svc")"
     [ -n "$cid" ] || die "no container for $svc"
     rc="$(timeout 120 docker wait "$cid")" || die "$svc did not exit within 120 s after the flight"
     [ "$rc" -eq 0 ] || die "$svc exited with $rc"
+    # Docker keeps a container's last five probes (exit code and output)
+    printf '%s\t%s\n' "$svc" "$(docker inspect --format \
+        '{{range .State.Health.Log}}{{.ExitCode}} {{.Output}}|{{end}}' "$cid" | tr '\n' ' ')" >>"$data/health.tsv"
 done
 end team_exit
 
@@ -196,11 +194,20 @@ metrics="$data/run/metrics.json"
 timings_json="{"
 for k in "${!timing[@]}"; do timings_json+="\"${k}_s\": ${timing[$k]}, "; done
 timings_json="${timings_json%, }}"
-python3 - "$metrics" "$timings_json" "${FF_DOCKER_JSON:-}" <<'EOF'
+python3 - "$metrics" "$timings_json" "${FF_DOCKER_JSON:-}" "$data/health.tsv" "$image_bytes" <<'EOF'
 import json
 import sys
 
 m = json.loads(open(sys.argv[1], encoding="utf-8").read())
+health = dict(line.rstrip("\n").split("\t", 1) for line in open(sys.argv[4], encoding="utf-8") if "\t" in line)
+probes = {svc: [p.strip() for p in log.split("|") if p.strip()] for svc, log in health.items()}
+
+
+def passed(svc: str, text: str) -> bool:
+    """Whether one of the container's kept probes passed and said ``text``."""
+    return any(p.startswith("0 ") and text in p for p in probes.get(svc, []))
+
+
 checks = [
     ("formation_error_m <= 1e-3", m["formation_error_m"] <= 1e-3),
     ("collisions == 0", m["collisions"] == 0),
@@ -211,11 +218,16 @@ checks = [
     ("all_in_target", m["all_in_target"] is True),
     ("leader_e_p_rms <= 0.0372", m["leader_e_p_rms"] <= 0.0372),
     ("lost_vehicles == []", m["lost_vehicles"] == []),
+    *((f"{svc} healthy (answered past BOOT)", passed(svc, f"vehicle {svc[-1]}: ")) for svc in sorted(probes)
+      if svc.startswith("agent-")),
+    ("simlink healthy (monitor HEARTBEAT heard)", passed("simlink", "simlink: running")),
 ]
 for name, ok in checks:
     print(f"run_case_study: {'ok  ' if ok else 'FAIL'} {name}", file=sys.stderr)
 out = {k: v for k, v in m.items() if isinstance(v, (int, float, bool, str))}
 out.update(json.loads(sys.argv[2]))
+out["image_bytes"] = int(sys.argv[5])
+out.update({f"health_{svc}": " | ".join(p) for svc, p in probes.items()})
 out["passed"] = all(ok for _, ok in checks)
 if sys.argv[3]:
     with open(sys.argv[3], "w", encoding="utf-8") as f:
@@ -223,6 +235,6 @@ if sys.argv[3]:
 print(f"docker case study: {'PASS' if out['passed'] else 'FAIL'} formation {m['formation_error_m']:.2e} m, "
       f"reconstruction {m['reconstruction_error_m']:.2e} m in {m['reconstruction_time_s']:.2f} s, "
       f"leader e_p RMS {m['leader_e_p_rms']:.4f} m, collisions {m['collisions']}, "
-      f"build {out.get('image_build_s', 0)} s, flight {out.get('flight_s', 0)} s")
+      f"build {out.get('image_build_s', 0)} s, image {out['image_bytes'] / 1e6:.0f} MB, flight {out.get('flight_s', 0)} s")
 sys.exit(0 if out["passed"] else 1)
 EOF

@@ -7,7 +7,11 @@
 # `gcs run --external-team` once the whole timeline is scheduled), runs
 # simlink in lockstep with the run folder layout the GCS expects, and stops
 # it (SIGTERM: the ground-truth log is still closed) when RUN_DIR/simulator.stop
-# appears. Exits 0 when stopped on request, else with simlink's exit code.
+# appears. simlink also copies each vehicle's HEARTBEAT (1 Hz wall) to
+# 127.0.0.1:<the mission's hil_base_port> (`ff-healthcheck monitor-port`),
+# where the container's healthcheck listens for it (in the image only: without
+# ff-healthcheck on PATH there is no monitor). Exits 0 when stopped on
+# request, else with simlink's exit code.
 set -eu
 if [ "$#" -lt 2 ]; then
     echo "usage: simlink-gate MISSION RUN_DIR [simlink options...]" >&2
@@ -16,6 +20,9 @@ fi
 mission="$1"
 run="$2"
 shift 2
+if command -v ff-healthcheck >/dev/null 2>&1 && port="$(ff-healthcheck monitor-port "$mission")"; then
+    set -- --monitor "127.0.0.1:$port" "$@"
+fi
 echo "simlink-gate: waiting for $run/simulator.go" >&2
 while [ ! -s "$run/simulator.go" ]; do
     sleep 0.2
