@@ -10,13 +10,14 @@ Protocol:
 1. ``git clone`` of the committed HEAD into a temporary folder (no ``__pycache__``,
    no compiled kernels), run with this interpreter and its installed packages
    (``PYTHONPATH`` = the clone, so the clone's code runs; the install itself is not timed).
-2. **cold**: ``gcs run missions/case_study.toml --out runs/case_study --no-report`` with
+2. **cold**: ``gcs run missions/case_study.toml --out runs/case_study`` (the README's command) with
    an empty kernel cache (``FORMFLIGHT_KERNEL_CACHE`` = a new folder); wall time from
    start to exit, and the ``flight code ready in N s`` line ``gcs run`` prints.
 3. **warm**: the same command again (the cache now filled, bytecode compiled).
 4. **first heartbeat**: one agent (``onboard --id <first follower> --no-zenoh``) started
-   alone, a GCS link (signed) sending its 1 Hz heartbeat from before the start; wall
-   time from ``Popen`` to the first HEARTBEAT, with the filled cache ``--repeats`` times
+   alone, a GCS link (signed) sending a heartbeat every 10 ms from before the start (the agent
+   answers a new peer at once); wall time from ``Popen`` to the first HEARTBEAT received
+   (resolution 10 ms), with the filled cache ``--repeats`` times
    and once with an empty one, and the ``system_status`` each reported.
 
 Prints one line; writes one flat JSON object. Run it on an otherwise idle machine.
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import statistics
@@ -39,7 +41,8 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 ROOT = Path(__file__).resolve().parents[1]
-MAIN_COMMAND = ("run", "missions/case_study.toml", "--out", "runs/case_study", "--no-report")
+MAIN_COMMAND = ("run", "missions/case_study.toml", "--out", "runs/case_study")
+"""The README's main command, report included."""
 
 
 def _env(clone: Path, cache: Path) -> dict[str, str]:
@@ -72,14 +75,19 @@ def _first_heartbeat(clone: Path, cache: Path, base_port: int) -> tuple[float, i
         mission = load_mission(path)
         vid = mission.team.followers[0]
         with VehicleLink(vid, "127.0.0.1", mission.team.member(vid).gcs_port,
-                         key=gcs_signing_key(mission, vid), background_heartbeat=True) as link:
+                         key=gcs_signing_key(mission, vid)) as link:
             t0 = time.perf_counter()
             proc = subprocess.Popen([sys.executable, "-m", "onboard.cli", "--mission", str(path), "--id", str(vid),
                                      "--no-zenoh"], cwd=clone, env=_env(clone, cache),
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             try:
-                hb = link.wait_heartbeat(120.0)
+                # a heartbeat every 10 ms, not the GCS's 1 Hz: the agent answers a new peer at once, so the
+                # time measured is when its link opened, not when the next 1 Hz heartbeat happened to come
+                while link.telemetry.heartbeat_at_s == -math.inf and time.perf_counter() - t0 < 120.0:
+                    link.send_heartbeat()
+                    link.pump(0.01)
                 took = time.perf_counter() - t0
+                hb = link.telemetry
             finally:
                 proc.terminate()
                 proc.wait(60)

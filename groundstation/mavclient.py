@@ -212,9 +212,10 @@ class VehicleLink:
     def _beat_loop(self) -> None:
         while not self._stop.wait(0.1):
             if self._clock() >= self._next_heartbeat:
-                self._heartbeat()
+                self.send_heartbeat()
 
-    def _heartbeat(self) -> None:
+    def send_heartbeat(self) -> None:
+        """Send the GCS HEARTBEAT now (it is also sent every second while the link is pumped)."""
         self._next_heartbeat = self._clock() + HEARTBEAT_PERIOD_S
         self._send(self._enc.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                               mavlink.MAV_STATE_ACTIVE, 3))
@@ -245,7 +246,7 @@ class VehicleLink:
         while True:
             now = self._clock()
             if now >= self._next_heartbeat:
-                self._heartbeat()
+                self.send_heartbeat()
             wait = max(0.0, min(deadline, self._next_heartbeat) - now)
             ready, _, _ = select.select([self._sock], [], [], wait)
             if ready:
