@@ -95,13 +95,18 @@ def base_folder() -> Path:
     return cache / "formflight" / "kernels"
 
 
-def keyed_folder(base: Path, root: Path) -> Path:
-    """``base / numba-<numba version>-<cpu model>-<source hash>`` for the sources under ``root``."""
+def folder_key(root: Path) -> str:
+    """``numba-<numba version>-<cpu model>-<source hash>`` for the sources under ``root``."""
     try:
         numba_version = metadata.version("numba")
     except metadata.PackageNotFoundError:
         numba_version = "none"
-    return base / f"{FOLDER_PREFIX}{numba_version}-{cpu_model()}-{source_hash(root)}"
+    return f"{FOLDER_PREFIX}{numba_version}-{cpu_model()}-{source_hash(root)}"
+
+
+def keyed_folder(base: Path, root: Path) -> Path:
+    """``base / folder_key(root)``."""
+    return base / folder_key(root)
 
 
 def _prune(base: Path, keep: Path) -> None:
@@ -120,28 +125,36 @@ def _prune(base: Path, keep: Path) -> None:
             pass
 
 
-def configure() -> Path:
+def configure() -> Path | None:
     """Point numba's cache at the keyed folder of the installed sources; idempotent.
 
     Returns
     -------
-    Path
+    Path or None
         The folder numba caches kernels in from now on (created; a temporary
-        folder when the base cannot be written).
+        folder when the base cannot be written; None when neither can, and the
+        environment is left as it was).
     """
     root = Path(__file__).resolve().parents[1]
+    key = folder_key(root)
     base = base_folder()
-    folder = keyed_folder(base, root)
+    folder = base / key
     if os.environ.get("NUMBA_CACHE_DIR") == str(folder):
         return folder
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        os.utime(folder)  # marks it used, for the pruning of old folders
-        _prune(base, folder)
     except OSError:
         base = Path(tempfile.gettempdir()) / f"formflight-kernels-{os.getuid() if hasattr(os, 'getuid') else 0}"
-        folder = keyed_folder(base, root)
-        folder.mkdir(parents=True, exist_ok=True)
+        folder = base / key
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:  # nowhere to write: numba compiles in memory, each process anew
+            return None
+    try:
+        os.utime(folder)  # marks it used, for the pruning of old folders
+    except OSError:  # a shared cache folder of another owner: used as it is
+        pass
+    _prune(base, folder)
     os.environ[BASE_ENV] = str(base)
     os.environ["NUMBA_CACHE_DIR"] = str(folder)
     numba_config = sys.modules.get("numba.core.config")

@@ -337,18 +337,18 @@ def _fly_supervised(mission_path: str, mission: Mission, files: "PlanFiles", lay
     out = layout.run_dir
     line = StatusLine()
     try:
-        took = prepare_team(Path(mission_path), mission, layout,
-                            lambda waited: line(f"preparing flight code (compiled once for the whole team): "
-                                                f"{waited:.0f} s"))
+        try:
+            took = prepare_team(Path(mission_path), mission, layout,
+                                lambda waited: line(f"preparing flight code (compiled once for the whole team): "
+                                                    f"{waited:.0f} s"))
+        finally:
+            line.end()
     except (ChildDied, MissionFailed) as exc:
-        line.end()
         click.secho(f"gcs: preparing the flight code failed: {exc}", fg="red", err=True)
         return None, EXIT_FAILED
     except KeyboardInterrupt:
-        line.end()
         click.secho("gcs: interrupted while preparing the flight code", fg="yellow", err=True)
         return None, EXIT_FAILED
-    line.end()
     _say(f"flight code ready in {took:.0f} s")
     cpus = host_cpu_plan(mission) if pin else None
     with ProcessSupervisor(layout.process_logs_dir) as sup:

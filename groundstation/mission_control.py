@@ -27,6 +27,8 @@ from groundstation.planfiles import PlanFiles
 PHASE_NAMES = {0: "idle", 1: "armed", 2: "take-off", 3: "hover", 4: "formation", 5: "mission", 6: "at target",
                7: "landing"}
 IDLE, ARMED, TAKEOFF, HOVER, FORMATION, MISSION, HOVER_TARGET, LANDING = range(8)
+SILENT_AFTER_S = 3.5
+"""A vehicle whose last HEARTBEAT is older than this (s, three missed 1 Hz beats) counts as silent."""
 BOOT_TIMEOUT_S = 300.0
 """Longest wall time a vehicle reporting MAV_STATE_BOOT may take to get ready (s): on a cold kernel cache five
 agents compiling at once on two cores take minutes."""
@@ -95,7 +97,7 @@ class MissionControl:
         Parameters
         ----------
         timeout_s
-            Wall seconds a vehicle may stay silent (no heartbeat at all).
+            Wall seconds a vehicle may stay silent (no heartbeat for :data:`SILENT_AFTER_S`).
         boot_timeout_s
             Wall seconds a vehicle that reports MAV_STATE_BOOT may take to get ready (None:
             :data:`BOOT_TIMEOUT_S`).
@@ -130,8 +132,8 @@ class MissionControl:
 
     def _await_ready(self, timeout_s: float, boot_timeout_s: float, progress: Callable[[str], None] | None) -> None:
         """Wait until every vehicle's heartbeat reports it ready (see :meth:`connect`)."""
-        def heard(link: VehicleLink) -> bool:
-            return link.telemetry.heartbeat_at_s > -math.inf
+        def heard(link: VehicleLink) -> bool:  # a vehicle that fell silent while booting is silent again
+            return time.monotonic() - link.telemetry.heartbeat_at_s < SILENT_AFTER_S
 
         def ready(link: VehicleLink) -> bool:
             return heard(link) and link.telemetry.system_status != mavlink.MAV_STATE_BOOT
@@ -147,13 +149,13 @@ class MissionControl:
                 detail = "; ".join(f"vehicle {v}: {l.last_report()}" for v, l in links.items() if not ready(l))
                 raise MissionFailed("connect", f"not every vehicle ready after {limit:g} s: {detail}")
             if progress is not None and time.monotonic() >= next_progress:
-                next_progress += 0.5
+                next_progress = time.monotonic() + 0.5
                 n_ready = sum(ready(l) for l in links.values())
                 if len(silent) == len(links):
                     text = f"waiting for the vehicles' heartbeats: none heard yet, {waited:.0f} s"
                 else:
                     text = f"preparing flight code: {n_ready}/{len(links)} ready, {waited:.0f} s"
-                    text += f", {len(silent)} not heard yet" if silent else ""
+                    text += f", {len(silent)} silent" if silent else ""
                 progress(text)
             self.pump()
             self.check()

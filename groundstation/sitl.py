@@ -23,7 +23,8 @@ from groundstation.mission_control import MissionFailed
 from groundstation.supervisor import ChildDied, ProcessSupervisor
 
 PREPARE_TIMEOUT_S = 600.0
-"""Longest wall time :func:`prepare_team` waits for the kernels to compile (s); about a minute on two cores."""
+"""Longest wall time :func:`prepare_team` waits for the kernels to compile (s); far above what two cores take
+(``benchmarks/results/first_run.json``, ``cold_prepare_s``)."""
 
 
 @dataclass(frozen=True)
@@ -129,15 +130,21 @@ def prepare_team(mission_path: Path, mission: Mission, layout: SitlLayout, progr
     with ProcessSupervisor(layout.process_logs_dir) as sup:
         for name, argv in prepare_argvs(mission_path, mission).items():
             sup.start(name, argv)
-        for child in sup.children:
-            while (rc := sup.wait(child.name, 0.5)) is None:
-                waited = time.monotonic() - start
-                if waited > timeout_s:
-                    raise MissionFailed("prepare", f"{child.name} still compiling after {timeout_s:g} s "
-                                                   f"(log: {child.log_path})")
-                progress(waited)
-            if rc != 0:
-                raise ChildDied(child.name, rc, child.log_path, sup.tail(child))
+        running = list(sup.children)
+        while running:
+            time.sleep(0.5)
+            for child in list(running):
+                rc = child.process.poll()
+                if rc is None:
+                    continue
+                if rc != 0:
+                    raise ChildDied(child.name, rc, child.log_path, sup.tail(child))
+                running.remove(child)
+            waited = time.monotonic() - start
+            if running and waited > timeout_s:
+                raise MissionFailed("prepare", f"{running[0].name} still compiling after {timeout_s:g} s "
+                                               f"(log: {running[0].log_path})")
+            progress(waited)
     return time.monotonic() - start
 
 

@@ -23,7 +23,6 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
@@ -106,15 +105,6 @@ def prepare_flight_code(mission: Mission, vehicle_id: int, controller: str,
             hilwire.ActuatorEncoder(vehicle_id))
 
 
-class _Prepared(NamedTuple):
-    """What :meth:`Agent.prepare` builds."""
-
-    core: FlightCore
-    decoder: hilwire.SensorFrameDecoder
-    actuators: hilwire.ActuatorEncoder
-    transport: ConsensusTransport | None
-
-
 class Agent:
     """One vehicle's agent; implements the GCS server's ``AgentPort``.
 
@@ -168,7 +158,8 @@ class Agent:
                                              staging_dir=options.staging_dir), self, self.params, signing)
 
     def prepare(self) -> float | None:
-        """Build what flying needs while the GCS link is served: compiled kernels, HIL codec, zenoh session.
+        """Build what flying needs: the compiled kernels and HIL codec in a thread while the GCS link is served,
+        then the zenoh session.
 
         Compiling on a cold kernel cache takes tens of seconds; meanwhile the
         GCS server answers (HEARTBEAT with MAV_STATE_BOOT, parameters) and
@@ -185,12 +176,11 @@ class Agent:
             What building failed with (e.g. missing zenoh credentials).
         """
         started = time.monotonic()
-        outcome: list[_Prepared | BaseException] = []
+        outcome: list[tuple[FlightCore, hilwire.SensorFrameDecoder, hilwire.ActuatorEncoder] | BaseException] = []
 
         def build() -> None:
             try:
-                core, decoder, actuators = prepare_flight_code(self.mission, self.vehicle_id, self.options.controller)
-                outcome.append(_Prepared(core, decoder, actuators, self._open_transport()))
+                outcome.append(prepare_flight_code(self.mission, self.vehicle_id, self.options.controller))
             except BaseException as exc:  # noqa: BLE001 — handed to the main thread, which raises it
                 outcome.append(exc)
 
@@ -205,8 +195,10 @@ class Agent:
         done = outcome[0]
         if isinstance(done, BaseException):
             raise done
-        self.transport, self._decoder, self._actuators = done.transport, done.decoder, done.actuators
-        self.core = done.core  # last: the server reports STANDBY from now on
+        # zenoh here, in the main thread: a session opened by a worker left running after a stop is never closed
+        self.transport = self._open_transport()
+        self._decoder, self._actuators = done[1], done[2]
+        self.core = done[0]  # last: the server reports STANDBY from now on
         took = time.monotonic() - started
         self.server.statustext(f"flight code ready in {took:.0f} s")
         return took

@@ -218,7 +218,8 @@ class GcsServer:
         self._next_due = -math.inf
         self._last_command: tuple[tuple, float, object] | None = None
         self._text_id = 0
-        self._last_phase: Phase | None = None
+        self._last_phase: tuple[Phase, bool] | None = None
+        """(phase, booting) last reported: a change is reported at once."""
         self.last_gcs_heartbeat_s = -math.inf
         """Wall-clock (``clock``) time of the last admitted GCS heartbeat."""
         self.staged_crc: dict[str, int] = {}
@@ -313,7 +314,10 @@ class GcsServer:
         for frame in frames:
             verdict = self.signing.admit(frame)
             if verdict is not Verdict.ACCEPTED:
-                if verdict is Verdict.BAD_SIGNATURE:
+                # a HEARTBEAT of a GCS or companion (never of another autopilot: two agents would answer each
+                # other for ever) signed with another key
+                if (verdict is Verdict.BAD_SIGNATURE and len(frame) > 9 and frame[7:10] == b"\0\0\0"
+                        and frame[6] != mavlink.MAV_COMP_ID_AUTOPILOT1):
                     self._note_mismatched(addr)
                 continue
             try:
@@ -344,7 +348,7 @@ class GcsServer:
             self._next_due = -math.inf
 
     def _note_mismatched(self, addr: tuple[str, int]) -> None:
-        """A sender whose frames carry a signature made with another key gets our (signed) HEARTBEAT at
+        """A GCS whose heartbeats carry a signature made with another key gets our (signed) HEARTBEAT at
         1 Hz and nothing else, so its operator can tell a wrong key from a vehicle that is not there."""
         if addr in self._peers:
             return
@@ -600,10 +604,14 @@ class GcsServer:
 
     # -- send ------------------------------------------------------------------------------------
     def _send(self, msg: object, to: Iterable[tuple[str, int]] | None = None) -> None:
-        """Sign (on a signed link) and send ``msg`` to ``to``, by default to every peer."""
+        """Sign (on a signed link) and send ``msg`` to ``to``, by default to every peer.
+
+        A send to other addresses than the peers takes no sequence number: the peers see no gap.
+        """
         self.signing.stamp(self._enc, self._wall())
         buf = msg.pack(self._enc)  # type: ignore[attr-defined]
-        self._enc.seq = (self._enc.seq + 1) % 256
+        if to is None:
+            self._enc.seq = (self._enc.seq + 1) % 256
         for peer in self._peers if to is None else to:
             try:
                 self._sock.sendto(buf, peer)
@@ -626,8 +634,8 @@ class GcsServer:
         if not self._peers:
             return
         state = self.agent.vehicle_state()
-        if state.phase != self._last_phase:
-            self._last_phase = state.phase
+        if (state.phase, state.booting) != self._last_phase:
+            self._last_phase = (state.phase, state.booting)
             self._due[mavlink.MAVLINK_MSG_ID_HEARTBEAT] = -math.inf  # report a phase change at once
         nxt = math.inf
         for mid, interval in self._intervals.items():

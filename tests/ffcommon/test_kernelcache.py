@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -86,12 +87,28 @@ def test_plain_numba_cache_would_serve_the_stale_kernel(tmp_path: Path) -> None:
     assert _run(root, "plainkernel", cache) == (2.0, 1)  # stale: numba reused the kernel built on the old helper
 
 
-def test_the_folder_is_keyed_by_numba_version_cpu_and_sources(tmp_path: Path) -> None:
-    folder = kernelcache.keyed_folder(tmp_path, ROOT)
-    version = __import__("numba").__version__
-    assert folder.parent == tmp_path
-    assert folder.name == f"numba-{version}-{kernelcache.cpu_model()}-{kernelcache.source_hash(ROOT)}"
-    assert os.environ["NUMBA_CACHE_DIR"].endswith(folder.name)  # this process uses the keyed folder
+def _child_cache_dir(env: dict[str, str]) -> str:
+    code = "import ffcommon, os; print(os.environ['NUMBA_CACHE_DIR'])"
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120,
+                          check=True, cwd=ROOT).stdout.strip()
+
+
+def test_child_processes_use_the_same_folder_and_do_not_nest_one_in_another() -> None:
+    ours = os.environ["NUMBA_CACHE_DIR"]  # set when this process imported ffcommon
+    name = Path(ours).name
+    assert name.startswith(f"numba-{__import__('numba').__version__}-{kernelcache.cpu_model()}-")
+    assert name.endswith(kernelcache.source_hash(ROOT))
+    assert _child_cache_dir(dict(os.environ)) == ours
+
+
+def test_a_base_folder_that_cannot_be_made_falls_back_to_the_temporary_folder(tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder", encoding="utf-8")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env[kernelcache.BASE_ENV] = str(blocker / "kernels")
+    got = Path(_child_cache_dir(env))
+    assert got.parent.parent == Path(tempfile.gettempdir()) and got.parent.name.startswith("formflight-kernels-")
+    assert got.name == Path(os.environ["NUMBA_CACHE_DIR"]).name
 
 
 def test_source_hash_changes_with_any_source_file(tmp_path: Path) -> None:

@@ -6,6 +6,7 @@ Real UDP on loopback, real agent-side servers (in-process, polled by threads). P
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -75,7 +76,7 @@ def test_a_time_out_names_what_each_vehicle_last_reported(team) -> None:
     for v in (4, 5):
         assert f"vehicle {v}: no packet at all from udp 127.0.0.1:{BASE_PORT + v}" in text
     assert "\n" not in text
-    assert lines and lines[-1].startswith("preparing flight code: 0/5 ready, ") and lines[-1].endswith("4 not heard yet")
+    assert lines and lines[-1].startswith("preparing flight code: 0/5 ready, ") and lines[-1].endswith("4 silent")
 
 
 def test_booting_vehicles_may_take_longer_than_silent_ones_and_are_waited_for(tmp_path: Path) -> None:
@@ -94,3 +95,21 @@ def test_booting_vehicles_may_take_longer_than_silent_ones_and_are_waited_for(tm
     finally:
         timer.cancel()
         vehicle.close()
+
+
+def test_a_vehicle_that_falls_silent_while_booting_fails_at_the_silence_limit(tmp_path: Path) -> None:
+    path = make_mission(tmp_path, BASE_PORT + 60, source="roulette")
+    mission = load_mission(path)
+    vid = mission.team.ids[0]
+    vehicle = _Vehicle(path, vid, agent_link_signing(mission, vid), tmp_path)
+    timer = threading.Timer(1.5, vehicle.close)  # the agent dies while it boots
+    timer.start()
+    started = time.monotonic()
+    try:
+        with pytest.raises(MissionFailed, match=r"after 4 s: vehicle \d+: booting \(last heartbeat [\d.]+ s ago\)"):
+            MissionControl.connect(mission, None, lambda s: None, timeout_s=4.0, boot_timeout_s=120.0,
+                                   require_sensors=False)
+        assert time.monotonic() - started < 30.0  # the silence limit, not the 120 s boot limit
+    finally:
+        timer.cancel()
+        timer.join()

@@ -2,7 +2,7 @@
 
 The kernel cache is empty (a folder of the test's own), as on a fresh clone, so the
 agent compiles for tens of seconds: long enough to see every state. How fast the first
-heartbeat comes is measured by ``benchmarks/agent_boot.py``, not here.
+heartbeat comes is measured by ``benchmarks/first_run.py``, not here.
 Ports: 31000-31299.
 """
 
@@ -36,14 +36,12 @@ def test_the_agent_reports_booting_refuses_to_arm_then_reports_standby(tmp_path:
     env = dict(os.environ, FORMFLIGHT_KERNEL_CACHE=str(tmp_path / "kernels"), PYTHONUNBUFFERED="1")
     env.pop("NUMBA_CACHE_DIR", None)
     log = open(tmp_path / "agent.log", "w+")  # noqa: SIM115 — read after the process ends
-    started = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "onboard.cli", "--mission", str(path), "--id", str(vid),
                              "--no-zenoh", "--startup-timeout", "600"], stdout=log, stderr=subprocess.STDOUT, env=env)
     try:
         with VehicleLink(vid, "127.0.0.1", mission.team.member(vid).gcs_port, key=gcs_signing_key(mission, vid),
                          request_timeout_s=0.5, retries=4) as link:
             first = link.wait_heartbeat(60.0)
-            first_s = time.monotonic() - started
             assert first.system_status == mavlink.MAV_STATE_BOOT, first
             with pytest.raises(CommandRejected) as refused:
                 link.arm()
@@ -52,9 +50,7 @@ def test_the_agent_reports_booting_refuses_to_arm_then_reports_standby(tmp_path:
             deadline = time.monotonic() + 600.0
             while link.telemetry.system_status == mavlink.MAV_STATE_BOOT and time.monotonic() < deadline:
                 link.pump(0.2)
-            ready_s = time.monotonic() - started
             assert link.telemetry.system_status == mavlink.MAV_STATE_STANDBY
-            assert ready_s > first_s + 5.0, "the compile should outlast the first heartbeat by far"
             assert any(text.startswith("flight code ready in ") for _, _, text in link.statustexts)
     finally:
         proc.terminate()

@@ -223,16 +223,11 @@ def test_attacks_are_rejected_counted_and_never_disturb_the_real_gcs(tmp_path: P
                 attacker.sendto(frame, target)
             gcs.pump(0.02)
             assert gcs.telemetry.phase == Phase.IDLE and not gcs.telemetry.armed
-        # the attacker is not a peer: no telemetry, no ACK comes back to it; for its wrong-key frames it gets
-        # the vehicle's signed HEARTBEAT (1 Hz), which tells an operator with the wrong key what is wrong
+        # the attacker learns nothing: it is not a peer, and none of its frames is a heartbeat, so nothing
+        # comes back to it
         time.sleep(1.2)
-        answers = []
-        while True:
-            try:
-                answers.extend(mavlink.MAVLink(None).parse_buffer(attacker.recvfrom(4096)[0]) or [])
-            except BlockingIOError:
-                break
-        assert answers and {m.get_type() for m in answers} == {"HEARTBEAT"} and len(answers) <= 3, answers
+        with pytest.raises(BlockingIOError):
+            attacker.recvfrom(4096)
         # the real GCS keeps full control, and the agent reports the counts in SYS_STATUS
         gcs.arm()
         assert gcs.get_param("SYSID_THISMAV") == 1.0
@@ -249,6 +244,37 @@ def test_attacks_are_rejected_counted_and_never_disturb_the_real_gcs(tmp_path: P
         seen = gcs.signing.verifier.counters
         assert seen.accepted > 20 and seen.unsigned == seen.bad_signature == seen.replayed == 0
     attacker.close()
+
+
+def _heartbeat_frame(key: bytes, compid: int) -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=255 if compid != 1 else 2, srcComponent=compid)
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.timestamp = signing_timestamp(time.time())
+    kind = mavlink.MAV_TYPE_GCS if compid != 1 else mavlink.MAV_TYPE_QUADROTOR
+    return bytes(mav.heartbeat_encode(kind, 0, 0, 0, 0, 3).pack(mav))
+
+
+def test_only_a_ground_station_with_the_wrong_key_is_answered_and_only_with_heartbeats(tmp_path: Path) -> None:
+    """Another autopilot's wrong-key HEARTBEAT gets nothing (two agents would answer each other for ever)."""
+    mission_path = make_mission(tmp_path, 23220)
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    other.setblocking(False)
+    with ServerProcess(mission_path, 1, tmp_path / "stg"):
+        time.sleep(1.0)
+        for compid, answered in ((mavlink.MAV_COMP_ID_AUTOPILOT1, False), (190, True)):
+            other.sendto(_heartbeat_frame(OTHER_KEY, compid), ("127.0.0.1", 23221))
+            time.sleep(1.5)
+            got = []
+            while True:
+                try:
+                    got.extend(mavlink.MAVLink(None).parse_buffer(other.recvfrom(4096)[0]) or [])
+                except BlockingIOError:
+                    break
+            assert bool(got) == answered, (compid, got)
+            assert {m.get_type() for m in got} <= {"HEARTBEAT"}
+    other.close()
 
 
 def test_gcs_with_the_wrong_key_gets_no_heartbeat(tmp_path: Path) -> None:
