@@ -22,6 +22,7 @@ from ffcommon.errors import MissionError
 from ffcommon.minkowski import Box, GrownPolytope, Intrusion, configuration_obstacle, point_intrusion
 from ffcommon.observer_config import ObserverConfig, parse_observer
 from ffcommon.tomlreader import TableReader
+from ffcommon.wording import box_extent, direction, num, vec
 
 
 # --------------------------------------------------------------------------
@@ -904,32 +905,6 @@ def _parse_security(t: TableReader, path: Path) -> Security:
     return out
 
 
-_AXIS_WORDS = ("+x (north)", "+y (east)", "+z (down)")
-_AXIS_WORDS_NEG = ("-x (south)", "-y (west)", "-z (up)")
-
-
-def _num(value: float) -> str:
-    """``value`` as a person writes it: at most two decimals, no trailing zeros (0.6, 4.1, 22, 0.0012)."""
-    x = float(value)
-    if x != 0.0 and abs(x) < 0.005:
-        return f"{x:.2g}"
-    text = f"{x:.2f}".rstrip("0").rstrip(".")
-    return "0" if text in ("-0", "") else text
-
-
-def _vec(values: np.ndarray) -> str:
-    """A vector as ``[22, 4, -4]``."""
-    return "[" + ", ".join(_num(v) for v in values) + "]"
-
-
-def _direction(normal: np.ndarray) -> str:
-    """A unit direction in words when it is a world axis (``+y (east)``), else as a vector."""
-    k = int(np.argmax(np.abs(normal)))
-    if abs(abs(float(normal[k])) - 1.0) < 1e-9:
-        return _AXIS_WORDS[k] if normal[k] > 0 else _AXIS_WORDS_NEG[k]
-    return "along " + _vec(normal)
-
-
 class _ObstacleCheck:
     """Fixed points against the obstacles grown exactly by one box and the margin (the planner's point rule).
 
@@ -980,12 +955,12 @@ class _ObstacleCheck:
             return
         o, hit = found
         lo, hi = self.box.min_m, self.box.max_m
-        extent = ", ".join(f"{a} {_num(l)}..{_num(h)}" for a, l, h in zip("xyz", lo, hi))
-        where = _vec(p if shown is None else shown)
+        extent = box_extent(lo, hi)
+        where = vec(p if shown is None else shown)
         raise MissionError(str(self.path), field,
                            f"{subject} at {where}{note} is inside obstacle {o.name!r} grown by {self.what} "
-                           f"({extent} m) and the {_num(self.margin_m)} m margin (planner.obstacle_margin_m): "
-                           f"move it at least {_num(hit.move_m)} m {_direction(hit.direction)}")
+                           f"({extent}) and the {num(self.margin_m)} m margin (planner.obstacle_margin_m): "
+                           f"move it at least {num(hit.move_m)} m {direction(hit.direction)}")
 
 
 def _check_cross_fields(path: Path, team: Team, vehicle: VehicleParams, takeoff: Takeoff,
@@ -1005,12 +980,12 @@ def _check_cross_fields(path: Path, team: Team, vehicle: VehicleParams, takeoff:
     for i, m in enumerate(team.members):
         alone.require_clear(f"team.vehicle[{i}].initial_position_m", f"vehicle {m.id}'s hover point",
                             np.array([m.initial_position_m[0], m.initial_position_m[1], -takeoff.altitude_m]),
-                            note=f" (above its start, at takeoff.altitude_m {_num(takeoff.altitude_m)} m)")
+                            note=f" (above its start, at takeoff.altitude_m {num(takeoff.altitude_m)} m)")
     if formation is not None:
         for m in team.members:
             alone.require_clear("formation_phase.leader_position_m", f"vehicle {m.id}'s formation point",
                                 formation.leader_position_m + m.formation_offset_m,
-                                note=f" (leader_position_m + its formation offset {_vec(m.formation_offset_m)})")
+                                note=f" (leader_position_m + its formation offset {vec(m.formation_offset_m)})")
         offs = [m.formation_offset_m for m in team.members]
         sep = planner.vehicle_separation_m
         for a in range(len(offs)):

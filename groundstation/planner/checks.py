@@ -10,7 +10,7 @@ from ffcommon.mission import Obstacle
 from groundstation.planner.errors import (FormationSeparationError, PlanInfeasibleError, ThrustLimitError,
                                           WaypointInObstacleError)
 from groundstation.planner.model import ObstacleSpec, PlanningProblem
-from groundstation.planner.wording import num, vec
+from ffcommon.wording import num, vec
 
 
 def unwrap_yaw(values: np.ndarray) -> np.ndarray:

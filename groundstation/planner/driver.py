@@ -15,7 +15,7 @@ from groundstation.planner.exact import solve_exact
 from groundstation.planner.fast import SolveResult, solve_fast
 from groundstation.planner.model import PlanningProblem, solve_yaw
 from groundstation.planner.plan import Plan, trajectories_from_solution
-from groundstation.planner.wording import num
+from ffcommon.wording import num
 
 DYNAMIC_KINDS = ("thrust_max", "thrust_min", "tilt", "body_rate")
 """Certificate failures that no choice of faces can repair: the phase time is too short."""

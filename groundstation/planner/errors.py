@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from groundstation.errors import GroundStationError
-from groundstation.planner.wording import checked_box, direction, interval, num, vec
+from ffcommon.wording import checked_box, direction, interval, num, vec
 
 if TYPE_CHECKING:
     from groundstation.planner.certificate import Certificate, Violation

@@ -37,7 +37,7 @@ from groundstation.planner.errors import (NoFeasibleChoiceError, NoPassageError,
 from groundstation.planner.guide import GridGuide, find_blockage, timed_guide
 from groundstation.planner.model import (FEASIBILITY_EPS_M, Group, GroupRows, PlanningProblem, collision_groups,
                                          group_rows, option_margins)
-from groundstation.planner.wording import checked_box, interval, num, vec
+from ffcommon.wording import checked_box, interval, num, vec
 
 SLACK_TOL_M = 1e-7
 """A disjunction whose phase-1 slack is below this counts as satisfied (the hard QP then re-solves without slack)."""

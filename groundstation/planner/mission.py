@@ -12,7 +12,7 @@ from groundstation.planner.driver import solve_problem
 from groundstation.planner.errors import PlanInfeasibleError
 from groundstation.planner.model import PlanningProblem, VehicleTask
 from groundstation.planner.plan import Plan
-from groundstation.planner.wording import box_extent, num, vec
+from ffcommon.wording import box_extent, num, vec
 
 
 def formation_box(mission: Mission) -> Box:

@@ -24,7 +24,7 @@ from groundstation.planner.errors import (CertificateFailedError, FormationSepar
                                           NoPassageError, PlanInfeasibleError, PlannerError, ThrustLimitError,
                                           WaypointInObstacleError)
 from groundstation.planner.model import PlanningProblem, VehicleTask
-from groundstation.planner.wording import num
+from ffcommon.wording import num
 
 ROOT = Path(__file__).resolve().parents[2]
 CASE = ROOT / "missions" / "case_study.toml"

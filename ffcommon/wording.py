@@ -1,4 +1,7 @@
-"""Numbers, vectors and boxes written the way a person writes them, for the planner's messages (pure, no I/O)."""
+"""Numbers, vectors and boxes written the way a person writes them (pure, no I/O).
+
+Shared by the planner's messages and the mission loader's, so both say 0.6, not 0.6000000000000001.
+"""
 
 from __future__ import annotations
 
