@@ -107,8 +107,8 @@ def run(repeats: int) -> dict:
         warm = _main_command(clone, cache, "runs/case_study_again")
         record.update({f"cold_{k}": v for k, v in cold.items()})
         record.update({f"warm_{k}": v for k, v in warm.items()})
-        warm_hb = [_first_heartbeat(clone, cache, 32000 + 300 * i) for i in range(repeats)]
-        cold_hb = _first_heartbeat(clone, Path(tmp) / "empty-kernels", 32000 + 300 * repeats)
+        warm_hb = [_first_heartbeat(clone, cache, 19400 + 10 * i) for i in range(repeats)]
+        cold_hb = _first_heartbeat(clone, Path(tmp) / "empty-kernels", 19400 + 10 * repeats)
     record.update({
         "first_heartbeat_warm_s": [t for t, _ in warm_hb],
         "first_heartbeat_warm_median_s": statistics.median(t for t, _ in warm_hb),

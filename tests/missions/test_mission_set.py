@@ -21,7 +21,8 @@ triangles5     5      the paper's      acute triangles on alternate sides
 ring6_climb    6      follower ring    climb over two 5 m walls and down into the target
 tree8_fast     8      tree             a 30 m leg in 3 s (10.8 m/s at its peak)
 ============== ====== ================ ===================================================
-Ports of the process run: 33000-33299.
+Ports of the process run: 19000-19299 (below the kernel's ephemeral range, 32768+, where another
+socket may hold a port by chance).
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ def test_mission_is_planned_and_flown(name: str, tmp_path: Path) -> None:
 
 
 def test_leader7_flies_as_processes(tmp_path: Path) -> None:
-    path = mission_copy(tmp_path, HERE / "leader7.toml", 33000)
+    path = mission_copy(tmp_path, HERE / "leader7.toml", 19000)
     out = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "groundstation.cli", "run", str(path), "--out", str(out),
                            "--no-report"], capture_output=True, text=True, timeout=900)
