@@ -18,6 +18,7 @@ mode, gives a plan.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +48,18 @@ def _segment_free(problem: PlanningProblem, a: np.ndarray, b: np.ndarray, pad: f
     return bool(np.all(_clearance(problem, pts) > pad))
 
 
+def _fit_grid(lo: np.ndarray, hi: np.ndarray, resolution_m: float, max_points: int,
+              rounding: Callable[[float], float]) -> tuple[float, tuple[int, int, int]]:
+    """The spacing (``resolution_m``, grown by 1.25× steps) and points per axis (``rounding(span / spacing) + 1``)
+    of a grid over ``[lo, hi]`` with at most ``max_points`` points."""
+    res = resolution_m
+    while True:
+        shape = tuple(int(rounding((hi[a] - lo[a]) / res)) + 1 for a in range(3))
+        if np.prod(shape) <= max_points:
+            return res, shape  # type: ignore[return-value]
+        res *= 1.25
+
+
 class GridGuide:
     """A 26-connected grid over the workspace with obstacle-free nodes.
 
@@ -60,12 +73,7 @@ class GridGuide:
 
     def __init__(self, problem: PlanningProblem, resolution_m: float = 1.0) -> None:
         lo, hi = problem.workspace_min_m, problem.workspace_max_m
-        res = resolution_m
-        while True:
-            shape = tuple(int(np.floor((hi[a] - lo[a]) / res)) + 1 for a in range(3))
-            if np.prod(shape) <= MAX_NODES:
-                break
-            res *= 1.25
+        res, shape = _fit_grid(lo, hi, resolution_m, MAX_NODES, np.floor)
         self.problem = problem
         self.resolution_m = res
         self.axes = [lo[a] + (hi[a] - lo[a] - (shape[a] - 1) * res) / 2 + res * np.arange(shape[a]) for a in range(3)]
@@ -192,12 +200,7 @@ def find_blockage(problem: PlanningProblem, a: np.ndarray, b: np.ndarray,
         None means only that this grid proves nothing (a path may or may not exist).
     """
     lo, hi = problem.workspace_min_m, problem.workspace_max_m
-    res = resolution_m
-    while True:
-        shape = tuple(int(np.ceil((hi[k] - lo[k]) / res)) + 1 for k in range(3))
-        if np.prod(shape) <= PROOF_CELLS:
-            break
-        res *= 1.25
+    res, shape = _fit_grid(lo, hi, resolution_m, PROOF_CELLS, np.ceil)
     # cell centres lo + res·i cover [lo − res/2, lo + res·(n − 1) + res/2] ⊇ the workspace
     axes = [lo[k] + res * np.arange(shape[k]) for k in range(3)]
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
