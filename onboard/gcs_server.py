@@ -70,6 +70,23 @@ MAX_PEERS = 4
 STATUSTEXT_CHARS = 50
 
 
+def _remember(table: dict[tuple[str, int], float], addr: tuple[str, int], now: float) -> bool:
+    """Note ``addr`` as seen at ``now`` in a table of at most :data:`MAX_PEERS` addresses (the longest silent
+    one makes room); whether it is new."""
+    new = addr not in table
+    if new and len(table) >= MAX_PEERS:
+        table.pop(min(table, key=table.__getitem__))
+    table[addr] = now
+    return new
+
+
+def _expire(table: dict[tuple[str, int], float], seen_before: float) -> None:
+    """Drop the addresses last seen before ``seen_before``."""
+    for addr, seen in list(table.items()):
+        if seen < seen_before:
+            del table[addr]
+
+
 def _whole(value: float) -> int:
     """A float command parameter as an int; -1 when it is not a finite whole number in int32 range."""
     if not math.isfinite(value) or value != int(value) or abs(value) >= 2**31:
@@ -339,22 +356,15 @@ class GcsServer:
         return handled
 
     def _note_peer(self, addr: tuple[str, int]) -> None:
-        if addr not in self._peers and len(self._peers) >= MAX_PEERS:
-            self._peers.pop(min(self._peers, key=self._peers.__getitem__))
-        new = addr not in self._peers
-        self._peers[addr] = self._clock()
-        if new:  # greet a new peer right away: a heartbeat now, not at the next 1 Hz slot
+        if _remember(self._peers, addr, self._clock()):  # greet a new peer right away: a heartbeat now, not at the next 1 Hz slot
             self._due[mavlink.MAVLINK_MSG_ID_HEARTBEAT] = -math.inf
             self._next_due = -math.inf
 
     def _note_mismatched(self, addr: tuple[str, int]) -> None:
         """A GCS whose heartbeats carry a signature made with another key gets our (signed) HEARTBEAT at
         1 Hz and nothing else, so its operator can tell a wrong key from a vehicle that is not there."""
-        if addr in self._peers:
-            return
-        if addr not in self._mismatched and len(self._mismatched) >= MAX_PEERS:
-            self._mismatched.pop(min(self._mismatched, key=self._mismatched.__getitem__))
-        self._mismatched[addr] = self._clock()
+        if addr not in self._peers:
+            _remember(self._mismatched, addr, self._clock())
 
     def _for_us(self, target_system: int, target_component: int = 0) -> bool:
         return target_system in (0, self.config.vehicle_id) and target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1)
@@ -620,17 +630,15 @@ class GcsServer:
                 pass
 
     def _answer_mismatched(self, now: float) -> None:
-        for addr, seen in list(self._mismatched.items()):
-            if now - seen > self.config.peer_timeout_s or addr in self._peers:
-                del self._mismatched[addr]
+        _expire(self._mismatched, now - self.config.peer_timeout_s)
+        for addr in self._peers:
+            self._mismatched.pop(addr, None)
         if not self._mismatched:
             return
         self._send(self._telemetry(mavlink.MAVLINK_MSG_ID_HEARTBEAT, self.agent.vehicle_state()), self._mismatched)
 
     def _send_due(self, now: float) -> None:
-        for addr, seen in list(self._peers.items()):
-            if now - seen > self.config.peer_timeout_s:
-                del self._peers[addr]
+        _expire(self._peers, now - self.config.peer_timeout_s)
         if not self._peers:
             return
         state = self.agent.vehicle_state()
