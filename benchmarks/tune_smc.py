@@ -14,8 +14,8 @@ off, and keeps a hovering vehicle within 1 m under 1, 2 and 3 N steps, so
 the pick is not a lucky run at the edge of stability (without the snap bound
 λ = 8 flew the disturbed roulette but diverged in calm air). The grid here
 is the last, refined one; earlier coarser grids (λ 5–10, η 10–60, φ 0.5–2,
-snap bound 75–150 or none, the INDI inner gains as well as the REFERENCE.md
-ones) pointed to this corner, and the REFERENCE.md inner gains always won. Writes one flat JSON object (the best candidate and its
+snap bound 75–150 or none, the INDI inner gains as well as the third-party
+ones the paper's sources quote) pointed to this corner, and those third-party inner gains always won. Writes one flat JSON object (the best candidate and its
 figures) and prints a one-line summary.
 """
 
@@ -42,7 +42,7 @@ INNER_SETS: dict[str, tuple[list[float], list[float]]] = {
     "indi_inner": ([262.0, 262.0, 200.0], [25.0, 25.0, 30.0]),
     "ref_inner": ([175.0, 175.0, 82.0], [19.0, 19.5, 19.2]),
 }
-"""Inner-loop (K_ξ, K_Ω) candidates: the INDI defaults and the third-party values quoted in REFERENCE.md."""
+"""Inner-loop (K_ξ, K_Ω) candidates: the INDI defaults and the third-party values the paper's sources quote."""
 
 
 def _score(mission: Mission, lam: float, eta: float, phi: float, snap: float, inner: str, seed: int | None,

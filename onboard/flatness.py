@@ -1,6 +1,6 @@
 """Differential flatness of the quadrotor (paper eqs 3–4, [14] eqs 14–15).
 
-Model (NED world, FRD body, REFERENCE.md): ``v̇ = g i_z + τ b_z`` with the
+Model (NED world, FRD body, the paper's): ``v̇ = g i_z + τ b_z`` with the
 specific thrust ``τ < 0`` (thrust points along −b_z), ``Ṙ = R [Ω]×``.
 Flat outputs σ = [p, ψ]. The attitude is built from the thrust vector
 ``t = p̈ − g i_z = τ b_z`` and the yaw direction ``r_ψ = [cos ψ, sin ψ, 0]``:

@@ -1,4 +1,4 @@
-"""The phase state machine of one agent (ARCHITECTURE.md "Phases").
+"""The phase state machine of one agent (the phases of docs/architecture-notes.md and docs/gcs-link.md).
 
 idle → armed → take-off → hover → formation (own uploaded trajectory) →
 mission (leader: uploaded trajectory; follower: observer estimate + its

@@ -1,4 +1,4 @@
-"""Rigid-body quadrotor dynamics: the model of REFERENCE.md eqs (1)–(2) and its RK4 integrator.
+"""Rigid-body quadrotor dynamics: the paper's model, its eqs (1)–(2), and its RK4 integrator.
 
 State of one vehicle, a flat ``(17,)`` float64 vector (world NED, body FRD)::
 

@@ -1,4 +1,4 @@
-"""The package boundaries of ARCHITECTURE.md hold: no role imports another."""
+"""The package boundaries hold (docs/architecture-notes.md): no role imports another."""
 
 from __future__ import annotations
 

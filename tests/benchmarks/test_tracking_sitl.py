@@ -20,7 +20,7 @@ ROULETTE = ROOT / "missions" / "roulette.toml"
 RUN_IN_S = 4.0
 CURVE_S = 8.0
 TABLE_I_INDI_E_P_RMS_M = 0.0372
-"""The paper's INDI e_p RMS on the roulette (REFERENCE.md): the bound to beat."""
+"""The paper's INDI e_p RMS on the roulette (the paper's Table I): the bound to beat."""
 
 
 def test_hermite_fit_of_the_run_in_reference_is_far_below_a_millimetre() -> None:

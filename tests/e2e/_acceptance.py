@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 PAPER_LEADER_E_P_RMS_M = 0.0372
-"""The paper's leader position-error RMS under disturbances (REFERENCE.md): the bound to meet."""
+"""The paper's leader position-error RMS under disturbances (the paper's figure): the bound to meet."""
 
 
 def assert_case_study_metrics(m: dict) -> None:
