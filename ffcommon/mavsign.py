@@ -18,6 +18,17 @@ with a far-future timestamp would make every later legitimate packet look
 replayed. :class:`SignatureVerifier` only ever updates its state from
 packets whose signature is valid.
 
+The verifier's clock starts at the wall clock, never at 0 (the spec's rule:
+initialise from the clock, never go backwards), and :class:`SigningStateFile`
+keeps it, with every stream's last timestamp, across restarts: a frame
+captured before a restart is as stale after it as it was before.
+
+Cheap checks come before SHA-256, so a flood of forged frames costs little:
+a frame that claims the receiver's own system id (a reflection of what it
+sent) and a frame whose timestamp is already too old are refused without
+hashing (a HEARTBEAT is hashed anyway, so that a ground station can be told
+whether its key or its clock is wrong).
+
 Key files (layout of the mission keystore, ``mission.security.keystore``)::
 
     <keystore>/mavlink/vehicle_<id>.key    64 hex digits (the 32-byte key) and a newline, mode 0600
@@ -27,9 +38,11 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import json
 import os
 import stat
 import struct
+import time
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -57,6 +70,11 @@ def signing_timestamp(unix_time_s: float) -> int:
 def signing_key_path(keystore: Path, vehicle_id: int) -> Path:
     """Where vehicle ``vehicle_id``'s MAVLink signing key lives in ``keystore``."""
     return Path(keystore) / "mavlink" / f"vehicle_{vehicle_id}.key"
+
+
+def signing_state_path(keystore: Path, vehicle_id: int) -> Path:
+    """Where vehicle ``vehicle_id``'s agent keeps its signing timestamps across restarts."""
+    return Path(keystore) / "mavlink" / f"vehicle_{vehicle_id}.timestamps"
 
 
 def read_signing_key(path: Path) -> bytes:
@@ -123,26 +141,40 @@ def frame_length(buf: bytes | bytearray | memoryview, start: int) -> int:
     return 0
 
 
+def next_frame(datagram: bytes, start: int) -> bytes | None:
+    """The complete MAVLink frame that begins at ``datagram[start]`` (not yet CRC-checked), or None.
+
+    MAVLink over UDP carries whole frames, back to back from the first byte
+    of a datagram (PX4, MAVProxy, QGroundControl and MAVSDK all send so), so
+    a receiver reads frames from byte 0 and gives up on the datagram at the
+    first byte that does not begin a complete frame: no byte-by-byte search
+    for a start marker, which would let one datagram of junk cost thousands
+    of steps.
+    """
+    length = frame_length(datagram, start) if start < len(datagram) else 0
+    if not length or start + length > len(datagram):
+        return None
+    return bytes(datagram[start:start + length])
+
+
 def split_frames(datagram: bytes) -> tuple[list[bytes], int]:
-    """Cut one UDP datagram into candidate MAVLink frames.
+    """Cut one UDP datagram into MAVLink frames (:func:`next_frame` rules).
 
     Returns
     -------
     frames, junk
         Complete frames in order (not yet CRC-checked) and the number of bytes
-        that belonged to no complete frame.
+        from the first one that begins no complete frame to the end.
     """
     frames: list[bytes] = []
-    i, junk, n = 0, 0, len(datagram)
+    i, n = 0, len(datagram)
     while i < n:
-        length = frame_length(datagram, i)
-        if length and i + length <= n:
-            frames.append(bytes(datagram[i:i + length]))
-            i += length
-        else:
-            junk += 1
-            i += 1
-    return frames, junk
+        frame = next_frame(datagram, i)
+        if frame is None:
+            return frames, n - i
+        frames.append(frame)
+        i += len(frame)
+    return frames, 0
 
 
 def frame_ids(frame: bytes) -> tuple[int, int, int]:
@@ -174,6 +206,7 @@ class Verdict(Enum):
     UNSIGNED = "unsigned"
     BAD_SIGNATURE = "bad_signature"
     REPLAYED = "replayed"
+    REFLECTED = "reflected"
 
 
 @dataclass
@@ -187,14 +220,17 @@ class SigningCounters:
     bad_signature: int = 0
     """Signature does not match the key (wrong key or forged)."""
     replayed: int = 0
-    """Valid signature but a timestamp that is not newer than the stream's last one (or a stale new stream)."""
+    """A timestamp that is not newer than the stream's last one, or a new stream more than a minute behind the
+    local clock (refused before the signature is computed, except for HEARTBEATs)."""
+    reflected: int = 0
+    """Frames that claim the receiver's own system id: what it sent, sent back (refused before any hashing)."""
     streams: dict[tuple[int, int, int], int] = field(default_factory=dict)
     """Last accepted timestamp per (link id, system id, component id)."""
 
     @property
     def rejected(self) -> int:
         """All rejected frames."""
-        return self.unsigned + self.bad_signature + self.replayed
+        return self.unsigned + self.bad_signature + self.replayed + self.reflected
 
 
 class SignatureVerifier:
@@ -204,47 +240,126 @@ class SignatureVerifier:
     ----------
     key
         The 32-byte secret.
+    own_system_id
+        The receiver's own MAVLink system id: frames that claim it are refused as reflected (None: no such check).
+    unix_time_s
+        The wall clock at start (s since 1970; default now): the local signing clock starts there.
     """
 
-    def __init__(self, key: bytes) -> None:
+    def __init__(self, key: bytes, *, own_system_id: int | None = None, unix_time_s: float | None = None) -> None:
         if len(key) != KEY_BYTES:
             raise ValueError(f"signing key must be {KEY_BYTES} bytes, got {len(key)}")
         self._key = bytes(key)
+        self.own_system_id = own_system_id
+        """Frames from this system id are reflections (None: not checked)."""
         self.counters = SigningCounters()
-        self.local_timestamp = 0
-        """Highest timestamp seen or set (10 µs units); new streams may lag it by one minute."""
+        self.local_timestamp = signing_timestamp(time.time() if unix_time_s is None else unix_time_s)
+        """Highest timestamp seen or set (10 µs units), from the wall clock at start; new streams may lag it by
+        one minute."""
 
     def observe_local_time(self, timestamp: int) -> None:
         """Advance the local signing clock (from the wall clock or our own sent packets)."""
         self.local_timestamp = max(self.local_timestamp, timestamp)
 
+    def restore(self, local_timestamp: int, streams: dict[tuple[int, int, int], int]) -> None:
+        """Take up a saved state (:class:`SigningStateFile`): the clock and stream timestamps only move forward."""
+        self.observe_local_time(local_timestamp)
+        known = self.counters.streams
+        for stream, timestamp in streams.items():
+            known[stream] = max(known.get(stream, 0), timestamp)
+        while len(known) > MAX_STREAMS:
+            known.pop(min(known, key=known.__getitem__))
+
     def check(self, frame: bytes) -> Verdict:
-        """Verify one complete frame; only a valid, fresh signature changes any state."""
+        """Verify one complete frame; only a valid, fresh signature changes any state.
+
+        The order keeps a flood cheap: unsigned and reflected frames, then
+        stale timestamps (of any message but HEARTBEAT), are refused before
+        the SHA-256 is computed; a refusal before hashing changes no state either.
+        """
         c = self.counters
         if frame[0] != STX_V2 or not frame[2] & IFLAG_SIGNED or len(frame) < 12 + SIGNATURE_BLOCK_BYTES:
             c.unsigned += 1
             return Verdict.UNSIGNED
-        signed_part = frame[:-6]
-        if not hmac.compare_digest(compute_signature(self._key, signed_part), frame[-6:]):
-            c.bad_signature += 1
-            return Verdict.BAD_SIGNATURE
-        link_id = frame[-13]
+        if frame[5] == self.own_system_id:
+            c.reflected += 1
+            return Verdict.REFLECTED
         timestamp = int.from_bytes(frame[-12:-6], "little")
-        stream = (link_id, frame[5], frame[6])
+        stream = (frame[-13], frame[5], frame[6])
         last = c.streams.get(stream)
-        if last is not None:
-            if timestamp <= last:
-                c.replayed += 1
-                return Verdict.REPLAYED
-        elif timestamp + NEW_STREAM_WINDOW < self.local_timestamp:
+        stale = (timestamp <= last) if last is not None else (timestamp + NEW_STREAM_WINDOW < self.local_timestamp)
+        heartbeat = frame[7:10] == b"\0\0\0"
+        if stale and not heartbeat:
             c.replayed += 1
             return Verdict.REPLAYED
-        elif len(c.streams) >= MAX_STREAMS:
+        if not hmac.compare_digest(compute_signature(self._key, frame[:-6]), frame[-6:]):
+            c.bad_signature += 1
+            return Verdict.BAD_SIGNATURE
+        if stale:
+            c.replayed += 1
+            return Verdict.REPLAYED
+        if last is None and len(c.streams) >= MAX_STREAMS:
             c.streams.pop(min(c.streams, key=c.streams.__getitem__))
         c.streams[stream] = timestamp
         self.local_timestamp = max(self.local_timestamp, timestamp)
         c.accepted += 1
         return Verdict.ACCEPTED
+
+
+class SigningStateFile:
+    """The signing clock and stream timestamps of one receiver, kept in a small file across restarts.
+
+    The MAVLink signing spec asks a system to keep its timestamp across
+    restarts so that it never goes backwards; keeping every stream's last
+    timestamp as well makes a frame captured before a restart stale after it
+    (the one-minute window for new streams would otherwise take it). The file
+    is JSON, written to a temporary name and renamed (a crash leaves the old
+    or the new state, never half of one), mode 0600.
+
+    Parameters
+    ----------
+    path
+        The file (its folder must exist; typically the keystore's ``mavlink`` folder).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    def load(self) -> tuple[int, dict[tuple[int, int, int], int]]:
+        """The saved clock and streams; ``(0, {})`` when there is no file.
+
+        Raises
+        ------
+        KeyFileError
+            The file exists but cannot be read or is not a state written by :meth:`save`.
+        """
+        try:
+            data = json.loads(self.path.read_text(encoding="ascii"))
+            local = int(data["local_timestamp"])
+            streams = {(int(a), int(b), int(c)): int(t) for a, b, c, t in data["streams"]}
+        except FileNotFoundError:
+            return 0, {}
+        except (OSError, UnicodeDecodeError) as exc:
+            raise KeyFileError(self.path, f"cannot read the signing timestamps: {exc}") from None
+        except (ValueError, KeyError, TypeError):
+            raise KeyFileError(self.path, "not a signing-timestamp file (delete it to start from the clock)") from None
+        return local, streams
+
+    def save(self, verifier: SignatureVerifier) -> None:
+        """Write the verifier's clock and streams.
+
+        Raises
+        ------
+        OSError
+            The folder is not writable.
+        """
+        body = json.dumps({"local_timestamp": verifier.local_timestamp,
+                           "streams": [[*k, t] for k, t in verifier.counters.streams.items()]})
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="ascii") as fh:
+            fh.write(body)
+        os.replace(tmp, self.path)
 
 
 class LinkSigning:
@@ -256,12 +371,38 @@ class LinkSigning:
         The 32-byte key, or None for an unsigned link (everything admitted, nothing signed).
     link_id
         Our link id in outgoing signatures.
+    own_system_id
+        Our own system id: incoming frames that claim it are reflections and refused.
+    state_file
+        Where the verifier's clock and streams are kept across restarts (None: the clock alone).
+    unix_time_s
+        The wall clock at start (default now), where the verifier's clock starts.
+
+    Raises
+    ------
+    KeyFileError
+        ``state_file`` exists but is not readable or not a state file.
     """
 
-    def __init__(self, key: bytes | None, link_id: int = 0) -> None:
+    def __init__(self, key: bytes | None, link_id: int = 0, *, own_system_id: int | None = None,
+                 state_file: SigningStateFile | None = None, unix_time_s: float | None = None) -> None:
         self.key = key
         self.link_id = link_id
-        self.verifier = SignatureVerifier(key) if key is not None else None
+        self.verifier = (SignatureVerifier(key, own_system_id=own_system_id, unix_time_s=unix_time_s)
+                         if key is not None else None)
+        self.state_file = state_file if self.verifier is not None else None
+        if self.verifier is not None and self.state_file is not None:
+            self.verifier.restore(*self.state_file.load())
+
+    def save_state(self) -> str | None:
+        """Write the verifier's state to :attr:`state_file` (if any); the reason when that failed, else None."""
+        if self.verifier is None or self.state_file is None:
+            return None
+        try:
+            self.state_file.save(self.verifier)
+        except OSError as exc:
+            return f"cannot save the signing timestamps to {self.state_file.path}: {exc.strerror or exc}"
+        return None
 
     @property
     def enabled(self) -> bool:

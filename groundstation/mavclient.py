@@ -43,7 +43,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ffcommon import gcslink, mavftp
 from ffcommon.mavftp import FtpErrorCode, FtpMessage, Opcode
-from ffcommon.mavsign import LinkSigning, Verdict, split_frames
+from ffcommon.mavsign import NEW_STREAM_WINDOW, LinkSigning, Verdict, signing_timestamp, split_frames
 from groundstation.errors import CommandRejected, LinkError, LinkTimeout, UploadError
 
 MAV_STATE_WORDS = {mavlink.MAV_STATE_UNINIT: "uninitialised", mavlink.MAV_STATE_BOOT: "booting",
@@ -85,6 +85,9 @@ class Telemetry:
     """SYS_STATUS errors_count3: frames the agent dropped as replayed (old timestamp)."""
     rejected_unsigned: int
     """SYS_STATUS errors_count4: unsigned frames the agent dropped."""
+    rejected_all: int = 0
+    """SYS_STATUS errors_count1: every frame the signature check dropped (the three above and reflections of
+    the vehicle's own frames)."""
 
 
 @dataclass(frozen=True)
@@ -150,6 +153,8 @@ class VehicleLink:
         Re-sends of one request before giving up.
     clock
         Monotonic clock (s).
+    wall_clock
+        Unix time (s): the signing clock and tlog time stamps.
     background_heartbeat
         Also send the 1 Hz GCS heartbeat from a daemon thread, so the agent's
         GCS-loss failsafe does not fire while the caller is busy with other
@@ -158,13 +163,18 @@ class VehicleLink:
 
     def __init__(self, vehicle_id: int, host: str, port: int, *, key: bytes | None = None,
                  tlog: Path | None = None, request_timeout_s: float = 0.25, retries: int = 10,
-                 clock: Callable[[], float] = time.monotonic, background_heartbeat: bool = False) -> None:
+                 clock: Callable[[], float] = time.monotonic, wall_clock: Callable[[], float] = time.time,
+                 background_heartbeat: bool = False) -> None:
         self.vehicle_id = vehicle_id
         self.remote = (host, port)
         self.request_timeout_s = request_timeout_s
         self.retries = retries
         self._clock = clock
-        self.signing = LinkSigning(key, link_id=0)
+        self._wall = wall_clock
+        self.signing = LinkSigning(key, link_id=0, own_system_id=gcslink.GCS_SYSTEM_ID, unix_time_s=wall_clock())
+        self.vehicle_clock_ahead_s = 0.0
+        """How far the vehicle's signing timestamps run ahead of this computer's clock (s, from its last
+        heartbeat); over a minute means this clock lags: the link then stamps from the vehicle's timestamps."""
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host if host.startswith("127.") else "0.0.0.0", 0))
         self._sock.setblocking(False)
@@ -279,7 +289,8 @@ class VehicleLink:
         t = self._telemetry
         if t.heartbeat_at_s > -math.inf:
             state = MAV_STATE_WORDS.get(t.system_status, f"state {t.system_status}")
-            return f"{state} (last heartbeat {self._clock() - t.heartbeat_at_s:.1f} s ago)"
+            return f"{state} (last heartbeat {self._clock() - t.heartbeat_at_s:.1f} s ago)" + (
+                f"; {self.clock_warning()}" if self.clock_warning() else "")
         where = f"udp {self.remote[0]}:{self.remote[1]}"
         counters = self.signing.verifier.counters if self.signing.verifier is not None else None
         if counters is not None and counters.rejected:
@@ -292,6 +303,20 @@ class VehicleLink:
         if self.datagrams_received:
             return f"{self.datagrams_received} datagrams from {where}, none of them MAVLink 2 of vehicle {self.vehicle_id}"
         return f"no packet at all from {where}"
+
+    def clock_warning(self) -> str:
+        """A sentence when this computer's clock lags the vehicle's signing clock by over a minute, else ''.
+
+        The vehicle refuses frames stamped more than a minute before its own
+        signing clock as replays; it answers such a GCS's heartbeat with its own,
+        whose timestamp this link takes up, so the link works, but every other
+        GCS on this computer (QGroundControl, MAVProxy) is refused until the clock is set.
+        """
+        if self.vehicle_clock_ahead_s * 100_000 <= NEW_STREAM_WINDOW:
+            return ""
+        return (f"this computer's clock is {self.vehicle_clock_ahead_s:.0f} s behind vehicle {self.vehicle_id}'s "
+                f"signing clock: frames stamped from it are older than the vehicle's last timestamp and refused as "
+                f"replays; this link stamps from the vehicle's timestamps (set the clock, e.g. with NTP)")
 
     def _drain(self) -> None:
         while True:
@@ -313,6 +338,9 @@ class VehicleLink:
                     continue
                 if msg is None or msg.get_srcSystem() != self.vehicle_id:
                     continue
+                if frame[7:10] == b"\0\0\0" and self.signing.enabled:
+                    stamp = int.from_bytes(frame[-12:-6], "little")
+                    self.vehicle_clock_ahead_s = (stamp - signing_timestamp(self._wall())) / 100_000
                 self.frames_received += 1
                 self._log(frame)
                 self._dispatch(msg)
@@ -335,7 +363,8 @@ class VehicleLink:
         elif kind == "ATTITUDE_QUATERNION":
             self._telemetry = replace(t, quaternion=np.array([m.q1, m.q2, m.q3, m.q4]))  # type: ignore[attr-defined]
         elif kind == "SYS_STATUS":
-            self._telemetry = replace(t, rejected_bad_signature=int(m.errors_count2),  # type: ignore[attr-defined]
+            self._telemetry = replace(t, rejected_all=int(m.errors_count1),  # type: ignore[attr-defined]
+                                      rejected_bad_signature=int(m.errors_count2),  # type: ignore[attr-defined]
                                       rejected_replayed=int(m.errors_count3),  # type: ignore[attr-defined]
                                       rejected_unsigned=int(m.errors_count4))  # type: ignore[attr-defined]
         elif kind == "STATUSTEXT":
@@ -371,7 +400,7 @@ class VehicleLink:
         with self._send_lock:  # the encoder's sequence number and signing clock are shared with the heartbeat thread
             if self._sock.fileno() < 0:
                 return
-            self.signing.stamp(self._enc, time.time())
+            self.signing.stamp(self._enc, self._wall())
             buf = msg.pack(self._enc)  # type: ignore[attr-defined]
             self._enc.seq = (self._enc.seq + 1) % 256
             self._log(buf)
@@ -382,7 +411,7 @@ class VehicleLink:
 
     def _log(self, frame: bytes) -> None:
         if self._tlog is not None:
-            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(frame))
+            self._tlog.write(struct.pack(">Q", int(self._wall() * 1e6)) + bytes(frame))
 
     def _texts_since(self, t0: float) -> str:
         return "; ".join(text for (t, _, text) in self.statustexts if t >= t0)

@@ -128,6 +128,9 @@ class MissionControl:
                 link.close()
             raise
         say(f"connected to {len(links)} vehicle(s): " + ", ".join(str(v) for v in links))
+        for link in links.values():
+            if link.clock_warning():
+                say(f"warning: {link.clock_warning()}")
         return mc
 
     def _await_ready(self, timeout_s: float, boot_timeout_s: float, progress: Callable[[str], None] | None) -> None:

@@ -47,7 +47,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ffcommon import gcslink, mavftp, trajfile
 from ffcommon.errors import FormflightError, TrajectoryFileError
-from ffcommon.mavsign import LinkSigning, Verdict, split_frames
+from ffcommon.mavsign import LinkSigning, Verdict, next_frame
 from ffcommon.mission import Mission, load_mission
 from onboard.errors import GcsLinkError, ParamError
 from onboard.ftp_server import FtpServer
@@ -68,6 +68,59 @@ FLIGHT_COMMANDS = frozenset((
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_PEERS = 4
 STATUSTEXT_CHARS = 50
+REJECT_RATE_PER_S = 20.0
+"""Rejected frames a source may send per second, on average, before its datagrams are dropped unread."""
+REJECT_BURST = 40.0
+"""Rejected frames a source may send at once (a fresh source starts with this allowance)."""
+MAX_BUDGET_SOURCES = 64
+"""Sources whose rejection allowance is remembered (the longest quiet one makes room)."""
+SIGNING_SAVE_PERIOD_S = 1.0
+"""How often (wall clock) the signing timestamps are saved when frames were admitted; after a command at once."""
+
+
+class SourceBudget:
+    """How many rejected frames each source address may still send (a token bucket per address).
+
+    A legitimate ground station sends no rejected frames (one now and then
+    after a lost or duplicated datagram); a flood of forged, replayed or
+    unsigned frames exhausts its source's allowance within a burst, and from
+    then on that source's datagrams are dropped right after ``recvfrom``,
+    before any parsing or hashing, until it has been quiet long enough.
+
+    Parameters
+    ----------
+    rate_per_s
+        Allowance regained per second.
+    burst
+        Largest allowance (and a new source's).
+    max_sources
+        Sources remembered at most.
+    """
+
+    def __init__(self, rate_per_s: float = REJECT_RATE_PER_S, burst: float = REJECT_BURST,
+                 max_sources: int = MAX_BUDGET_SOURCES) -> None:
+        self._rate = rate_per_s
+        self._burst = burst
+        self._max = max_sources
+        self._left: dict[tuple[str, int], tuple[float, float]] = {}
+        """Allowance and the time it was computed, per source address."""
+
+    def _allowance(self, addr: tuple[str, int], now: float) -> float:
+        entry = self._left.get(addr)
+        if entry is None:
+            return self._burst
+        return min(self._burst, entry[0] + (now - entry[1]) * self._rate)
+
+    def exhausted(self, addr: tuple[str, int], now: float) -> bool:
+        """Whether ``addr`` has no allowance left (its datagram is to be dropped unread)."""
+        return addr in self._left and self._allowance(addr, now) < 1.0
+
+    def charge(self, addr: tuple[str, int], now: float) -> None:
+        """Count one rejected frame against ``addr``."""
+        left = self._allowance(addr, now) - 1.0
+        if addr not in self._left and len(self._left) >= self._max:
+            self._left.pop(min(self._left, key=lambda a: self._left[a][1]))
+        self._left[addr] = (left, now)
 
 
 def _remember(table: dict[tuple[str, int], float], addr: tuple[str, int], now: float) -> bool:
@@ -181,6 +234,11 @@ class LinkStats:
     """Admitted, decoded frames."""
     malformed: int = 0
     """Junk bytes outside frames, plus frames that failed CRC or decoding."""
+    dropped: int = 0
+    """Datagrams dropped unread: their source had used up its allowance of rejected frames
+    (:class:`SourceBudget`)."""
+    unread_frames: int = 0
+    """Datagrams' remainders left unread after a rejected frame (counted as one each)."""
     sent: int = 0
     """Frames sent (counting each peer)."""
     commands: dict[str, int] = field(default_factory=dict)
@@ -222,6 +280,10 @@ class GcsServer:
             self._sock.close()
             raise GcsLinkError(f"udp {config.host}:{config.port}", f"cannot bind: {exc.strerror}") from None
         self._sock.setblocking(False)
+        self._budget = SourceBudget()
+        self._signing_dirty = False
+        self._next_signing_save = -math.inf
+        self._signing_save_failed = False
         self._enc = mavlink.MAVLink(None, srcSystem=config.vehicle_id, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         signing.configure(self._enc)
         self._dec = mavlink.MAVLink(None)
@@ -278,6 +340,8 @@ class GcsServer:
             Frames admitted and handled in this call.
         """
         handled = 0
+        now = self._clock()
+        exhausted = self._budget.exhausted
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
                 data, addr = self._sock.recvfrom(4096)
@@ -285,7 +349,10 @@ class GcsServer:
                 break
             except OSError:  # e.g. ICMP port unreachable reported on a later recv
                 continue
-            handled += self._datagram(data, addr)
+            if exhausted(addr, now):
+                self.stats.dropped += 1
+                continue
+            handled += self._datagram(data, addr, now)
         self.send_due()
         return handled
 
@@ -297,6 +364,18 @@ class GcsServer:
         if self._mismatched and now >= self._next_mismatched:
             self._next_mismatched = now + 1.0
             self._answer_mismatched(now)
+        if self._signing_dirty and now >= self._next_signing_save:
+            self._save_signing(now)
+
+    def _save_signing(self, now: float) -> None:
+        """Keep the signing timestamps across a restart (see :class:`ffcommon.mavsign.SigningStateFile`)."""
+        self._signing_dirty = False
+        self._next_signing_save = now + SIGNING_SAVE_PERIOD_S
+        problem = self.signing.save_state()
+        if problem is not None and not self._signing_save_failed:
+            self._signing_save_failed = True  # said once; the clock alone still guards against old captures
+            print(f"gcs link of vehicle {self.config.vehicle_id}: {problem}", file=sys.stderr, flush=True)
+            self.statustext(problem, mavlink.MAV_SEVERITY_WARNING)
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         """Send a STATUSTEXT to every peer (chunked past 50 characters, MAVLink 2 style)."""
@@ -312,7 +391,9 @@ class GcsServer:
             self._send(self._enc.statustext_encode(severity, chunk, self._text_id, k))
 
     def close(self) -> None:
-        """Close the socket and any open FTP sessions."""
+        """Save the signing timestamps, close the socket and any open FTP sessions."""
+        if self._signing_dirty:
+            self._save_signing(self._clock())
         self.ftp.close()
         self._sock.close()
 
@@ -323,20 +404,29 @@ class GcsServer:
         self.close()
 
     # -- receive -----------------------------------------------------------------------
-    def _datagram(self, data: bytes, addr: tuple[str, int]) -> int:
+    def _datagram(self, data: bytes, addr: tuple[str, int], now: float) -> int:
+        """Handle the frames of one datagram, from its first byte; the first frame that is not admitted ends it
+        (a legitimate sender's datagrams hold admitted frames only), so a datagram costs at most one SHA-256."""
         self.stats.datagrams += 1
-        frames, junk = split_frames(data)
-        self.stats.malformed += junk
-        handled = 0
-        for frame in frames:
+        handled, i, n = 0, 0, len(data)
+        while i < n:
+            frame = next_frame(data, i)
+            if frame is None:
+                self.stats.malformed += n - i
+                break
+            i += len(frame)
             verdict = self.signing.admit(frame)
             if verdict is not Verdict.ACCEPTED:
+                self._budget.charge(addr, now)
                 # a HEARTBEAT of a GCS or companion (never of another autopilot: two agents would answer each
-                # other for ever) signed with another key
-                if (verdict is Verdict.BAD_SIGNATURE and len(frame) > 9 and frame[7:10] == b"\0\0\0"
+                # other for ever) signed with another key or stamped before our clock's window
+                if (verdict in (Verdict.BAD_SIGNATURE, Verdict.REPLAYED) and frame[7:10] == b"\0\0\0"
                         and frame[6] != mavlink.MAV_COMP_ID_AUTOPILOT1):
                     self._note_mismatched(addr)
-                continue
+                if i < n:
+                    self.stats.unread_frames += 1
+                break
+            self._signing_dirty = True
             try:
                 msg = self._dec.decode(bytearray(frame))
             except Exception:  # noqa: BLE001 — any undecodable frame is counted and dropped
@@ -361,8 +451,10 @@ class GcsServer:
             self._next_due = -math.inf
 
     def _note_mismatched(self, addr: tuple[str, int]) -> None:
-        """A GCS whose heartbeats carry a signature made with another key gets our (signed) HEARTBEAT at
-        1 Hz and nothing else, so its operator can tell a wrong key from a vehicle that is not there."""
+        """A GCS whose heartbeats carry a signature made with another key, or a timestamp more than a minute
+        behind our signing clock, gets our (signed) HEARTBEAT at 1 Hz and nothing else: its operator can tell
+        a wrong key from a vehicle that is not there, and a GCS with the key but a clock that lags takes up our
+        timestamp from it (the signing spec's rule) and is admitted from its next frame on."""
         if addr not in self._peers:
             _remember(self._mismatched, addr, self._clock())
 
@@ -453,6 +545,7 @@ class GcsServer:
                                            sender[0], sender[1])
         # a repeat gets the same ACK only if this one was final: after a temporary refusal the retry is tried anew
         self._last_command = (key, now, ack) if result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED else None
+        self._save_signing(now)  # a restart right after must not make this command's frame fresh again
         self._send(ack)
         if result == mavlink.MAV_RESULT_ACCEPTED:
             self._due[mavlink.MAVLINK_MSG_ID_HEARTBEAT] = -math.inf  # report the new phase right after the ACK

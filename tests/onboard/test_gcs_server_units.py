@@ -321,13 +321,16 @@ def test_plan_crc_names_a_file_and_int32_roundtrips() -> None:
 def test_junk_and_unknown_messages_are_counted_and_make_no_peer(rig: Rig) -> None:
     frame = bytearray(rig.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, 8, 0, 0, 0, 3).pack(rig.mav))
     frame[7:10] = (60000).to_bytes(3, "little")  # a message id no dialect defines
-    rig.peer.sendto(b"\x00\x01\x02" + bytes(frame), rig.addr)
+    rig.peer.sendto(bytes(frame), rig.addr)
+    rig.peer.sendto(bytes(frame) + b"\x00\x01\x02" + bytes(frame), rig.addr)  # reading stops at the junk
+    rig.peer.sendto(b"\x00\x01\x02" + bytes(frame), rig.addr)  # a datagram must begin with a frame
     for _ in range(200):
         rig.server.poll()
-        if rig.server.stats.datagrams:
+        if rig.server.stats.datagrams == 3:
             break
         time.sleep(0.001)
-    assert rig.server.stats.malformed == 3 + 1 and rig.server.stats.frames == 0
+    assert rig.server.stats.malformed == 1 + (1 + 3 + len(frame)) + (3 + len(frame))
+    assert rig.server.stats.frames == 0
     assert rig.server.peers == []
 
 

@@ -111,7 +111,7 @@ def test_sign_frame_matches_pymavlink_signing() -> None:
 
 
 def test_link_signing_stamps_monotonic_timestamps() -> None:
-    ls = LinkSigning(KEY, link_id=2)
+    ls = LinkSigning(KEY, link_id=2, unix_time_s=1.7e9)
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     ls.configure(mav)
     frames = []
@@ -120,14 +120,32 @@ def test_link_signing_stamps_monotonic_timestamps() -> None:
         frames.append(bytes(mav.heartbeat_encode(2, 0, 0, 0, 3, 3).pack(mav)))
     stamps = [int.from_bytes(f[-12:-6], "little") for f in frames]
     assert stamps == sorted(set(stamps)) and stamps[0] == signing_timestamp(1.7e9)
-    v = SignatureVerifier(KEY)
+    v = SignatureVerifier(KEY, unix_time_s=1.7e9)
     assert [v.check(f) for f in frames] == [Verdict.ACCEPTED] * 3
 
 
-def test_split_frames_counts_junk() -> None:
+def test_the_verifier_clock_starts_at_the_wall_clock() -> None:
+    """The spec: initialise from the clock. A capture an hour old is a replay to a verifier just made."""
+    now = signing_timestamp(time.time())
+    v = SignatureVerifier(KEY)
+    assert abs(v.local_timestamp - now) < 100_000
+    assert v.check(_frame(KEY, now - 360_000_000)) is Verdict.REPLAYED
+
+
+def test_frames_with_the_receivers_own_system_id_are_reflections() -> None:
+    v = SignatureVerifier(KEY, own_system_id=1)
+    t = signing_timestamp(time.time())
+    assert v.check(_frame(KEY, t, sysid=1, compid=1)) is Verdict.REFLECTED
+    assert v.check(_frame(KEY, t)) is Verdict.ACCEPTED
+    assert (v.counters.reflected, v.counters.rejected, set(v.counters.streams)) == (1, 1, {(0, 255, 190)})
+
+
+def test_split_frames_reads_from_the_first_byte_and_stops_at_junk() -> None:
     a, b = _frame(KEY, 5), _frame(None, 0)
-    frames, junk = split_frames(b"\x01\x02" + a + b"\x00" + b + a[:7])
-    assert frames == [a, b] and junk == 2 + 1 + 7
+    assert split_frames(a + b) == ([a, b], 0)
+    assert split_frames(a + b"\x00" + b + a[:7]) == ([a], 1 + len(b) + 7)
+    assert split_frames(b"\x01\x02" + a) == ([], 2 + len(a))
+    assert split_frames(a + a[:7]) == ([a], 7)
 
 
 # -- key files ---------------------------------------------------------------------------------
