@@ -118,9 +118,10 @@ class SourceBudget:
     def charge(self, addr: tuple[str, int], now: float) -> None:
         """Count one rejected frame against ``addr``."""
         left = self._allowance(addr, now) - 1.0
-        if addr not in self._left and len(self._left) >= self._max:
-            self._left.pop(min(self._left, key=lambda a: self._left[a][1]))
-        self._left[addr] = (left, now)
+        table = self._left
+        if table.pop(addr, None) is None and len(table) >= self._max:
+            del table[next(iter(table))]  # re-inserted on every charge: the first is the longest quiet
+        table[addr] = (left, now)
 
 
 def _remember(table: dict[tuple[str, int], float], addr: tuple[str, int], now: float) -> bool:
