@@ -275,3 +275,19 @@ def encode_actuator_controls(out, time_us: int, flags: int, u1: float, u2: float
         f32[4 + k] = v
     pay[80] = mode
     return write_frame(out, 0, pay, 81, 93, 47, seq, sysid, compid)
+
+
+@numba.njit(cache=True)
+def measurement_in_range(row, lower, upper, quaternion_tolerance: float) -> bool:  # pragma: no cover - compiled
+    """Whether a decoded measurement row is finite, within ``[lower, upper]`` value by value, and its quaternion
+    (``row[12:16]``) of unit norm within ``quaternion_tolerance``.
+
+    One call per control period for :meth:`ffcommon.hilwire.SensorFrameDecoder.decode_checked`; NaN fails
+    every comparison, so it is never in range.
+    """
+    for k in range(row.shape[0]):
+        x = row[k]
+        if not (lower[k] <= x <= upper[k]):
+            return False
+    n2 = row[12] * row[12] + row[13] * row[13] + row[14] * row[14] + row[15] * row[15]
+    return abs(math.sqrt(n2) - 1.0) <= quaternion_tolerance

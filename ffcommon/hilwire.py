@@ -160,6 +160,9 @@ class WireStats:
     """Bytes that were not part of any valid frame."""
     garbage_datagrams: int = 0
     """Datagrams that held no valid frame at all."""
+    implausible: int = 0
+    """Sensor frames whose values were not finite or out of :class:`SensorLimits`
+    (:meth:`SensorFrameDecoder.decode_checked` only)."""
 
 
 class Frame(NamedTuple):
@@ -364,6 +367,38 @@ class SensorFrameEncoder:
 _ZEROS20 = (0.0,) * 20
 
 
+@dataclass(frozen=True)
+class SensorLimits:
+    """Plausible ranges of one decoded sensor frame: a frame with a value outside them, or not finite, is counted
+    and not flown (:meth:`SensorFrameDecoder.decode_checked`)."""
+
+    accel_m_s2: float = 16.0 * 9.80665
+    """Largest |specific force| per axis (m/s², FRD): ±16 g, the accelerometer full scale PX4 configures on the
+    usual flight-controller IMUs (e.g. ICM-42688-P); such a sensor cannot read beyond it."""
+    gyro_rad_s: float = math.radians(2000.0)
+    """Largest |body rate| per axis (rad/s, FRD): ±2000 °/s, the gyro full scale of the same IMUs."""
+    position_m: float = 10_000.0
+    """Largest |coordinate| of the pose (m, NED): this wire's local frame is a flying field's (flat earth around
+    :class:`GeodeticOrigin`); 10 km is far past any mission's workspace, and float32 still resolves 1 mm there."""
+    velocity_m_s: float = 100.0
+    """Largest |velocity| per axis (m/s, NED): twice the speed of the fastest racing multirotors."""
+    quaternion_norm_tolerance: float = 1e-3
+    """Largest |‖q‖ − 1| of the attitude quaternion: the simulator sends unit quaternions in float32 (‖q‖ within
+    about 1e-7 of 1); 1e-3 leaves room for any estimator's rounding, a zero or garbage quaternion has none."""
+    rotor_speed_rad_s: float = 100_000.0 / _RPM_PER_RAD_S
+    """Largest measured rotor speed (rad/s; ESC_STATUS rpm): 100 000 rpm, above the no-load speed of the fastest
+    small brushless motors (11 000 KV on 8.4 V: 92 400 rpm). The smallest is 0: the rotors here never reverse."""
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` of a measurement row (:data:`ffcommon.hilkernels.MEASUREMENT_LEN` values)."""
+        a, g, p, v = self.accel_m_s2, self.gyro_rad_s, self.position_m, self.velocity_m_s
+        q = 1.0 + self.quaternion_norm_tolerance
+        upper = np.array([a] * 3 + [g] * 3 + [p] * 3 + [v] * 3 + [q] * 4 + [self.rotor_speed_rad_s] * 4)
+        lower = -upper
+        lower[16:20] = 0.0
+        return lower, upper
+
+
 class SensorFrameDecoder:
     """The agent's side: turns the simulator's datagrams into measurements.
 
@@ -375,18 +410,31 @@ class SensorFrameDecoder:
     (:func:`ffcommon.hilkernels.decode_sensor_datagram`, loaded when the
     decoder is built): the same frames, values and counters as
     :func:`parse_frames` and :mod:`struct` give, checked in the tests.
+    :meth:`decode` is the codec alone; :meth:`decode_checked`, what an agent
+    flies on, also refuses values that are not finite or not plausible.
+
+    Parameters
+    ----------
+    limits
+        The plausible ranges of :meth:`decode_checked` (default :class:`SensorLimits`).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, limits: SensorLimits | None = None) -> None:
         self.stats = WireStats()
         """Receive counters."""
         self.heartbeats = 0
         """HEARTBEATs received."""
+        self.limits = limits if limits is not None else SensorLimits()
+        """The plausible ranges of :meth:`decode_checked`."""
+        self._lower, self._upper = self.limits.bounds()
+        self._q_tol = float(self.limits.quaternion_norm_tolerance)
         self._state = np.zeros(hilkernels.SENSOR_STATE_LEN)
         self._ints = np.zeros(hilkernels.SENSOR_INTS_LEN, dtype=np.int64)
         self._pay = np.zeros(8, dtype=np.uint64).view(np.uint8)  # 8-byte aligned scratch
         self._row = np.zeros(hilkernels.MEASUREMENT_LEN)
-        self.decode(b"\xfd")  # compile or load the kernel now, not in the first control period
+        self._last_row = self._row
+        self.decode(b"\xfd")  # compile or load the kernels now, not in the first control period
+        hilkernels.measurement_in_range(self._row, self._lower, self._upper, self._q_tol)
         self.stats = WireStats()
 
     def _unpack(self, data: bytes, out: np.ndarray) -> bool:
@@ -444,8 +492,90 @@ class SensorFrameDecoder:
             self._count_rare()
         if not r & hilkernels.DECODED_SENSOR:
             return None
+        self._last_row = row
         # time_s, accel_frd, gyro_frd, position_ned, velocity_ned, quaternion, rotor_speeds_rad_s
         return Measurement(self._state.item(19), row[0:3], row[3:6], row[6:9], row[9:12], row[12:16], row[16:20])
+
+    def decode_checked(self, data: bytes) -> Measurement | None:
+        """:meth:`decode`, and None for a measurement with a value that is not finite or outside :attr:`limits`
+        (counted in ``stats.implausible``): what a vehicle may fly on."""
+        m = self.decode(data)
+        if m is None or hilkernels.measurement_in_range(self._last_row, self._lower, self._upper, self._q_tol):
+            return m
+        self.stats.implausible += 1
+        return None
+
+
+MAX_FRAME_TIME_S = 1e6
+"""Latest sensor-frame time an agent accepts (s, 11.6 days): no run is that long, and the control-step numbers
+the consensus wire carries as uint32 stay far from wrapping (2.5e8 at 250 Hz)."""
+
+
+class FrameTimeGate:
+    """Which sensor-frame times a vehicle flies on.
+
+    A frame is admitted if it is newer than the last accepted one and at
+    most ``max_ahead_s`` ahead of it; older, repeated and far-future frames
+    are counted (:attr:`old`, :attr:`ahead`) and not flown. The first frame
+    may have any time up to :data:`MAX_FRAME_TIME_S` (an agent may join a
+    run late). When no frame was admitted for ``rebase_after_s`` of wall
+    time, the next one is admitted whatever its time (the simulator was
+    restarted, or ran on while this vehicle was declared lost), and
+    :meth:`accept` says so.
+
+    Parameters
+    ----------
+    max_ahead_s
+        Largest step of vehicle time from one accepted frame to the next (s).
+    rebase_after_s
+        Wall time without an admitted frame after which the time base may change (s).
+    """
+
+    def __init__(self, max_ahead_s: float, rebase_after_s: float) -> None:
+        if not (0.0 < max_ahead_s < math.inf and 0.0 < rebase_after_s < math.inf):
+            raise HilWireError(f"frame time gate: bounds must be positive seconds, got max_ahead_s {max_ahead_s}, "
+                               f"rebase_after_s {rebase_after_s}")
+        self.max_ahead_s = float(max_ahead_s)
+        """Largest step of vehicle time between accepted frames (s)."""
+        self.rebase_after_s = float(rebase_after_s)
+        """Wall time without an admitted frame after which any time is admitted once (s)."""
+        self.last_s: float | None = None
+        """Time of the last accepted frame (s), None before the first."""
+        self.old = 0
+        """Frames refused as not newer than the last accepted one (replayed, repeated, reordered)."""
+        self.ahead = 0
+        """Frames refused as more than ``max_ahead_s`` ahead of the last accepted one, or past
+        :data:`MAX_FRAME_TIME_S`."""
+        self.rebases = 0
+        """Times the time base changed after ``rebase_after_s`` without an admitted frame."""
+        self._last_wall = -math.inf
+
+    def admits(self, time_s: float, wall_s: float) -> bool:
+        """Whether a frame stamped ``time_s`` arriving at monotonic wall time ``wall_s`` may be flown (refusals
+        are counted)."""
+        last = self.last_s
+        if last is not None and last < time_s <= last + self.max_ahead_s:
+            return True
+        if not time_s <= MAX_FRAME_TIME_S:
+            self.ahead += 1
+            return False
+        if last is None or wall_s - self._last_wall > self.rebase_after_s:
+            return True
+        if time_s <= last:
+            self.old += 1
+        else:
+            self.ahead += 1
+        return False
+
+    def accept(self, time_s: float, wall_s: float) -> bool:
+        """Fly the admitted frame stamped ``time_s``; True if it changed the time base (see the class)."""
+        last = self.last_s
+        rebased = last is not None and not last < time_s <= last + self.max_ahead_s
+        if rebased:
+            self.rebases += 1
+        self.last_s = float(time_s)
+        self._last_wall = wall_s
+        return rebased
 
 
 # --------------------------------------------------------------------------

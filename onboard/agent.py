@@ -152,6 +152,12 @@ class Agent:
         self._hil.bind((options.sim_host if options.sim_host.startswith("127.") else "", 0))
         self._hil.setblocking(False)
         self._sim_addr = (options.sim_host, options.sim_port)
+        # Connected: the kernel delivers only the simulator's datagrams, whoever else sends to this port.
+        self._hil.connect(self._sim_addr)
+        self.frame_times = hilwire.FrameTimeGate(mission.sim.lost_timeout_s, mission.sim.lost_timeout_s)
+        """Which sensor-frame times are flown: in lockstep a live vehicle's frames come one period apart, in real
+        time they may skip, but a vehicle silent for ``lost_timeout_s`` is declared lost by the simulator: a
+        frame further ahead than that is not this run's next one (docs/hil-wire.md)."""
         signing = agent_link_signing(mission, vehicle_id, enabled=options.signing)
         # The GCS link opens first: the vehicle answers (HEARTBEAT, MAV_STATE_BOOT) while prepare() runs.
         self.server = GcsServer(ServerConfig(vehicle_id=vehicle_id, port=options.gcs_port, host=options.gcs_host,
@@ -376,7 +382,13 @@ class Agent:
         return out.u, out.armed
 
     def run(self) -> int:
-        """Serve until the simulator link is lost or the process is told to stop; the exit code."""
+        """Serve until the simulator link is lost or the process is told to stop; the exit code.
+
+        Only the simulator's address reaches the HIL socket (it is connected). A sensor frame is flown only
+        if its values are finite and plausible (:meth:`ffcommon.hilwire.SensorFrameDecoder.decode_checked`)
+        and its time passes :attr:`frame_times`; others are counted, reported (STATUSTEXT and stdout, at
+        counts 1, 2, 4, 8, ...) and not answered: to the simulator, this vehicle skipped that period.
+        """
         opts = self.options
         started = False
         last_rx = time.monotonic()
@@ -388,16 +400,27 @@ class Agent:
         poller.register(gcs_fd, select.POLLIN)
         if self._decoder is None or self._actuators is None:
             raise AgentError(self.vehicle_id, "the flight code is not prepared yet (Agent.prepare)")
-        recv, sendto, decode, encode = self._hil.recv, self._hil.sendto, self._decoder.decode, self._actuators.encode
-        sim_addr = self._sim_addr
+        recv, send, encode = self._hil.recv, self._hil.send, self._actuators.encode
+        decode, wire = self._decoder.decode_checked, self._decoder.stats
+        gate = self.frame_times
+        admits = gate.admits
+        refused_reported = 0
         monotonic = time.monotonic
+
+        def report(text: str) -> None:
+            print(f"agent {self.vehicle_id}: {text}", flush=True)
+            self.server.statustext(text)
+
         while not self.stopping:
             if not started:
                 now_wall = monotonic()
                 if now_wall >= hello_due:
                     hello_due = now_wall + 0.1
                     if self._consensus_ready(now_wall - first_try):
-                        sendto(encode(0, (0.0, 0.0, 0.0, 0.0), False), sim_addr)
+                        try:
+                            send(encode(0, (0.0, 0.0, 0.0, 0.0), False))
+                        except ConnectionRefusedError:
+                            pass  # the simulator's port is not open yet (ICMP port unreachable)
             hil_ready = False
             for fd, _ in poller.poll(200):
                 if fd == gcs_fd:
@@ -406,18 +429,32 @@ class Agent:
                     hil_ready = True
             if hil_ready:
                 newest: Measurement | None = None
+                now_wall = monotonic()
                 while True:  # in real-time mode frames may queue up: fly on the newest only
                     try:
                         data = recv(65535)
-                    except BlockingIOError:
+                    except (BlockingIOError, ConnectionRefusedError):
                         break
                     meas = decode(data)
-                    if meas is not None and (newest is None or meas.time_s > newest.time_s):
+                    if meas is not None and admits(meas.time_s, now_wall) and (
+                            newest is None or meas.time_s > newest.time_s):
                         newest = meas
+                refused = wire.implausible + gate.old + gate.ahead
+                if refused.bit_length() > refused_reported.bit_length():
+                    refused_reported = refused
+                    report(f"sensor frames refused: {wire.implausible} implausible, {gate.old} old, "
+                           f"{gate.ahead} too far ahead; last flown t = {gate.last_s or 0.0:.3f} s")
                 if newest is not None:
+                    if gate.accept(newest.time_s, now_wall) and started:
+                        report(f"sensor time base changed to t = {newest.time_s:.3f} s after "
+                               f"{gate.rebase_after_s:g} s without a usable frame")
+                        self.phases.fault(newest.time_s, "sensor time base changed")
                     started = True
                     u, armed = self.step(newest)
-                    sendto(encode(int(round(newest.time_s * 1e6)), u, armed), sim_addr)
+                    try:
+                        send(encode(int(round(newest.time_s * 1e6)), u, armed))
+                    except ConnectionRefusedError:
+                        pass  # the simulator went away: the time-out below notices
                     last_rx = monotonic()
             elapsed = monotonic() - (last_rx if started else first_try)
             if started and elapsed > opts.sim_timeout_s:

@@ -155,6 +155,35 @@ class FlightCore:
         phases_warm_up()
         PiecewisePolynomial(0.0, np.ones(1), np.zeros((1, 4, 2)), "monomial").evaluate(0.5, 4)
 
+    def _controlled(self, meas: Measurement, ref: ReferenceSample, now: float) -> np.ndarray:
+        """The controller's rotor commands; a fault in it is a failsafe, never an exception out of the period.
+
+        A fault is any exception from the update, or commands that are not finite. The first try after one
+        restarts the filters on this measurement and updates again (reported); if that fails too, this period
+        gets hover thrust and the phase machine lands the vehicle where it is (:meth:`PhaseMachine.fault`).
+        The measurement itself is checked on the wire (finite, in range: ``ffcommon.hilwire.SensorLimits``),
+        so no known input reaches this; the one cause seen before, a ZeroDivisionError of the motor inversion
+        at stopped rotors, is fixed in ``onboard.indi``.
+        """
+        try:
+            u = self.controller.update(meas, ref)
+            if math.isfinite(sum(u.tolist())):  # NaN or inf in any of the four (a quarter of np.isfinite's cost)
+                return u
+            problem = "commands not finite"
+        except Exception as exc:  # noqa: BLE001 — whatever the kernel raises, the vehicle must stay controlled
+            problem = type(exc).__name__
+        self.phases.events.append(f"controller restarted at t = {now:.3f} s ({problem})")
+        try:
+            self.controller.reset(meas)
+            u = self.controller.update(meas, ref)
+            if math.isfinite(sum(u.tolist())):
+                return u
+            problem = "commands not finite"
+        except Exception as exc:  # noqa: BLE001
+            problem = type(exc).__name__
+        self.phases.fault(now, f"controller failed at t = {now:.3f} s ({problem}), hover thrust")
+        return normalised_command(np.full(4, self.mission.vehicle.hover_rotor_speed_rad_s), self.mission.vehicle)
+
     def step(self, meas: Measurement, neighbours: Mapping[int, ReferenceSample] | None,
              gcs_alive: bool) -> StepOutput:
         """One control period.
@@ -199,20 +228,7 @@ class FlightCore:
                 # (0, the sensor clips there) are no hazard: the motor inversion starts Newton at ω_min or
                 # above, whose Jacobian is regular (onboard.indi.invert_motor_model)
                 self.controller.reset(meas)
-            try:
-                u = self.controller.update(meas, ref)
-            except ArithmeticError as exc:
-                # last resort, no known input reaches it: the one cause seen, a ZeroDivisionError from the motor
-                # inversion's Newton started at stopped rotors (singular Jacobian, no pivot guard), is fixed in
-                # onboard.indi. Should another arise it must not kill the agent: restart the filters on this
-                # measurement; if the kernel still fails, hold hover thrust for this period. Both are reported.
-                self.phases.events.append(f"controller restarted at t = {now:.3f} s ({type(exc).__name__})")
-                self.controller.reset(meas)
-                try:
-                    u = self.controller.update(meas, ref)
-                except ArithmeticError:
-                    u = normalised_command(np.full(4, self.mission.vehicle.hover_rotor_speed_rad_s),
-                                           self.mission.vehicle)
+            u = self._controlled(meas, ref, now)
         else:
             u = np.zeros(4)
         if self.is_leader:

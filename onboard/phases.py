@@ -418,6 +418,13 @@ class PhaseMachine:
         x, y, z = pos.tolist()
         return x < lo[0] or y < lo[1] or z < lo[2] or x > hi[0] or y > hi[1] or z > hi[2]
 
+    def fault(self, now: float, reason: str) -> None:
+        """A fault outside the phase logic (the controller failed, the sensor clock jumped): a failsafe that
+        lands where the vehicle is if it flies; reported in :attr:`events` and :attr:`failsafe_reason`."""
+        self._act(FailsafeAction.LAND, now, f"failsafe: {reason}")
+        if self.phase not in _AIRBORNE:
+            self.events.append(f"failsafe: {reason} (on the ground)")
+
     def _act(self, action: FailsafeAction, now: float, reason: str) -> None:
         self.failsafe_reason = reason
         if action == FailsafeAction.CONTINUE:
