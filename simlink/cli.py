@@ -255,6 +255,7 @@ def _summary(res: RunResult, ids: Sequence[int], endpoint: HilEndpoint, hover: t
              collisions: int, seed: int) -> dict:
     garbage = sum(endpoint.stats[v].wire.garbage_datagrams for v in ids)
     bad_crc = sum(endpoint.stats[v].wire.bad_crc for v in ids)
+    refused = sum(endpoint.stats[v].refused for v in ids)
     out = {
         "mode": res.mode,
         "vehicles": len(ids),
@@ -276,6 +277,7 @@ def _summary(res: RunResult, ids: Sequence[int], endpoint: HilEndpoint, hover: t
         "overruns": res.overruns,
         "garbage_datagrams": garbage,
         "bad_crc_frames": bad_crc,
+        "refused_datagrams": refused,
         "collisions": collisions,
     }
     if hover is not None:
@@ -290,7 +292,8 @@ def _line(s: dict) -> str:
         text += f", hover error max {s['hover_error_max_m']:.3f} m rms {s['hover_error_rms_m']:.3f} m"
     elif "hover_error_from_s" in s:
         text += f", hover error not measured (it starts after climb + settle, {s['hover_error_from_s']:g} s)"
-    text += f", lost: {s['lost'] or 'none'}, garbage datagrams: {s['garbage_datagrams']}, collisions: {s['collisions']}"
+    text += (f", lost: {s['lost'] or 'none'}, garbage datagrams: {s['garbage_datagrams']}, "
+             f"refused datagrams: {s['refused_datagrams']}, collisions: {s['collisions']}")
     return text
 
 

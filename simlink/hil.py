@@ -1,8 +1,11 @@
 """The simulator's HIL endpoint: one UDP port per vehicle.
 
 simlink binds ``team.member(i).hil_port`` on ``team.host`` for every
-vehicle. An agent may send from any address; the simulator answers to the
-last address it heard a valid frame from. Optionally a copy of every
+vehicle. The first address a valid frame comes from on a vehicle's port
+(the agent's hello) becomes that vehicle's peer for the whole run: the
+simulator answers only there, and datagrams from any other address are
+refused unread and counted (:attr:`PortStats.refused`), so a second process
+cannot fly the vehicle. Optionally a copy of every
 vehicle's HEARTBEAT and low-rate HIL_STATE_QUATERNION goes to extra
 "monitor" endpoints (a ground-station tool such as MAVSDK or MAVProxy
 listening with ``udpin``). The wire format is :mod:`ffcommon.hilwire`.
@@ -52,7 +55,10 @@ class PortStats:
         self.unsent = 0
         """Datagrams not sent because no agent address was known yet, or the send failed."""
         self.peer: tuple[str, int] | None = None
-        """Last address a valid frame came from (where the simulator answers)."""
+        """The first address a valid frame came from: the vehicle's agent, for the whole run (where the
+        simulator answers, the only address it reads)."""
+        self.refused = 0
+        """Datagrams refused because they came from another address than :attr:`peer`."""
 
     @property
     def wire(self) -> WireStats:
@@ -182,8 +188,9 @@ class HilEndpoint:
 
         One datagram per port and call: the next call's ``poll`` returns at
         once if more are queued, and no call ends in a costly would-block
-        exception. Returns an empty list on timeout. Malformed datagrams are
-        counted in :attr:`stats` and never raise.
+        exception. Returns an empty list on timeout. Malformed datagrams, and
+        datagrams from another address than the port's bound peer, are counted
+        in :attr:`stats` and never raise.
         """
         return [Arrival(vid, tuple(ActuatorCommand(int(r[0]), (r[1], r[2], r[3], r[4]), r[5] > 0.0, r[6] > 0.0,
                                                    int(r[7])) for r in rows), n)
@@ -218,9 +225,17 @@ class HilEndpoint:
                 if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
                     continue
                 raise
-            k, n = decode(buf[:size])
+            peer = st.peer
+            if peer is None:
+                k, n = decode(buf[:size])
+                if n:
+                    st.peer = addr  # the hello: bound for the run
+            elif addr == peer:
+                k, n = decode(buf[:size])
+            else:
+                st.refused += 1
+                continue
             if n:
-                st.peer = addr
                 out.append((vid, rows[:k].tolist(), n))
         return out
 

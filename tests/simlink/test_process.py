@@ -201,9 +201,10 @@ def test_garbage_datagrams_neither_crash_nor_stall_the_simulator(tmp_path: Path)
     s = read_json(tmp_path / "run.json")
     assert s["sim_seconds"] == pytest.approx(6.0) and s["lost"] == ""
     assert sent > 100
-    # every datagram that reached the simulator while it listened was dropped and counted
-    assert 0 < s["garbage_datagrams"] <= sent
-    assert s["bad_crc_frames"] > 0
+    # every datagram that reached the simulator while it listened was dropped and counted: as garbage before the
+    # responder's hello bound the port, as refused (another address than the responder's) after it
+    assert 0 < s["garbage_datagrams"] + s["refused_datagrams"] <= sent
+    assert s["refused_datagrams"] > 0
 
 
 def _children_of(pid: int) -> list[int]:
