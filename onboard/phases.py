@@ -420,10 +420,12 @@ class PhaseMachine:
 
     def fault(self, now: float, reason: str) -> None:
         """A fault outside the phase logic (the controller failed, the sensor clock jumped): a failsafe that
-        lands where the vehicle is if it flies; reported in :attr:`events` and :attr:`failsafe_reason`."""
+        lands where the vehicle is if it flies, and on the ground cancels a scheduled take-off and phases
+        (timed on a clock that is no longer trusted); reported in :attr:`events` and :attr:`failsafe_reason`."""
         self._act(FailsafeAction.LAND, now, f"failsafe: {reason}")
         if self.phase not in _AIRBORNE:
-            self.events.append(f"failsafe: {reason} (on the ground)")
+            self._scheduled_takeoff, self._pending = None, {}
+            self.events.append(f"failsafe: {reason} (on the ground: schedule cancelled)")
 
     def _act(self, action: FailsafeAction, now: float, reason: str) -> None:
         self.failsafe_reason = reason

@@ -161,6 +161,17 @@ def test_a_controller_fault_cured_by_a_restart_is_reported_only() -> None:
     assert any("controller restarted at t = 0.040 s (ValueError)" in e for e in out.events)
 
 
+def test_a_fault_on_the_ground_cancels_the_schedule() -> None:
+    mission = load_mission(ROOT / "missions" / "roulette.toml")
+    core = FlightCore(mission, 1, default_failsafe(mission))
+    assert core.phases.schedule_takeoff(0.0, 1.0, 3.0).accepted
+    core.phases.fault(0.2, "sensor time base changed")
+    assert core.phases.events == ["failsafe: sensor time base changed (on the ground: schedule cancelled)"]
+    assert core.phases.failsafe_reason == "failsafe: sensor time base changed"
+    outs = [core.step(_hover(0.2 + k * 0.004), None, True) for k in range(300)]  # past the take-off time
+    assert core.phases.phase == Phase.IDLE and not any(o.armed for o in outs)
+
+
 def _agent(tmp_path: Path, base: int, sup: ProcessSupervisor) -> tuple[HilSimulator, VehicleLink]:
     path = mission_copy(tmp_path, "roulette.toml", base)
     mission = load_mission(path)
@@ -196,8 +207,14 @@ def test_spoofed_replayed_and_far_future_frames_fire_no_scheduled_takeoff(tmp_pa
             armed_at = [sim.step(k * PERIOD_US).armed for k in range(50, 300)]
             assert wait_until(lambda: any(t.startswith("phase ARMED -> TAKEOFF") for t in _texts(link)), 10,
                               link.pump)
+            assert all(c.time_us < 300 * PERIOD_US for c in sim.answers), "a forged frame was answered"
+            # climbing; then the simulator is silent for more than lost_timeout_s and comes back on another
+            # time base (restarted, or it ran on without this vehicle): flown, but the vehicle lands
+            time.sleep(2.2)
+            sim.step(50_000_000)
+            sim.step(50_004_000)
+            assert wait_until(lambda: any("TAKEOFF -> LANDING" in t for t in _texts(link)), 10, link.pump)
             sup.check()
-    assert all(c.time_us < 300 * PERIOD_US for c in sim.answers), "a forged frame was answered"
     first_armed = 50 + armed_at.index(True)
     assert first_armed * PERIOD_US == round((1.0 - ARM_LEAD_S) * 1e6)  # armed 0.5 s before the climb, not earlier
     texts = _texts(link)
@@ -205,6 +222,8 @@ def test_spoofed_replayed_and_far_future_frames_fire_no_scheduled_takeoff(tmp_pa
     assert "phase ARMED -> TAKEOFF at t = 1.000 s" in texts
     # the spoofed datagrams never reached the agent (connected socket); the four from the simulator's address did
     assert "sensor frames refused: 0 implausible, 2 old, 2 too far ahead; last flown t = 0.196 s" in texts
+    assert "sensor time base changed to t = 50.000 s after 2 s without a usable frame" in texts
+    assert ("phase TAKEOFF -> LANDING at t = 50.000 s (failsafe: sensor time base changed: landing)" in texts)
 
 
 @pytest.mark.slow
