@@ -153,7 +153,12 @@ class Agent:
         self._hil.setblocking(False)
         self._sim_addr = (options.sim_host, options.sim_port)
         # Connected: the kernel delivers only the simulator's datagrams, whoever else sends to this port.
-        self._hil.connect(self._sim_addr)
+        try:
+            self._hil.connect(self._sim_addr)
+        except OSError as exc:
+            self._hil.close()
+            raise AgentError(vehicle_id, f"simulator address {options.sim_host}:{options.sim_port}: "
+                             f"{exc.strerror or exc}") from None
         self.frame_times = hilwire.FrameTimeGate(mission.sim.lost_timeout_s, mission.sim.lost_timeout_s)
         """Which sensor-frame times are flown: in lockstep a live vehicle's frames come one period apart, in real
         time they may skip, but a vehicle silent for ``lost_timeout_s`` is declared lost by the simulator: a
