@@ -418,6 +418,15 @@ class PhaseMachine:
         x, y, z = pos.tolist()
         return x < lo[0] or y < lo[1] or z < lo[2] or x > hi[0] or y > hi[1] or z > hi[2]
 
+    def fault(self, now: float, reason: str) -> None:
+        """A fault outside the phase logic (the controller failed, the sensor clock jumped): a failsafe that
+        lands where the vehicle is if it flies, and on the ground cancels a scheduled take-off and phases
+        (timed on a clock that is no longer trusted); reported in :attr:`events` and :attr:`failsafe_reason`."""
+        self._act(FailsafeAction.LAND, now, f"failsafe: {reason}")
+        if self.phase not in _AIRBORNE:
+            self._scheduled_takeoff, self._pending = None, {}
+            self.events.append(f"failsafe: {reason} (on the ground: schedule cancelled)")
+
     def _act(self, action: FailsafeAction, now: float, reason: str) -> None:
         self.failsafe_reason = reason
         if action == FailsafeAction.CONTINUE:
