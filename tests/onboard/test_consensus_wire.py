@@ -50,6 +50,8 @@ def test_round_trip():
     (lambda b: b[:100] + struct.pack("<d", float("inf")) + b[108:], "nan"),
     (lambda b: b[:8] + struct.pack("<d", float("nan")) + b[16:], "nan"),
     (lambda b: b[:28] + struct.pack("<2d", float("inf"), float("-inf")) + b[44:], "nan"),
+    (lambda b: b[:28] + struct.pack("<d", 1.0e6) + b[36:], "range"),  # a position 1000 km away
+    (lambda b: b[:100] + struct.pack("<d", -2.0e4) + b[108:], "range"),
     (lambda b: b[:8] + struct.pack("<d", 9.5) + b[16:], "stale"),
     (lambda b: b[:8] + struct.pack("<d", 10.5) + b[16:], "future"),
 ])
