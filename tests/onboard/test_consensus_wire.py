@@ -63,11 +63,16 @@ def test_rejections(mutate, reason):
     assert info.value.reason == reason
 
 
-def test_huge_finite_values_are_not_taken_for_infinities():
+def test_huge_finite_values_are_out_of_range_not_taken_for_infinities():
     values = np.full(18, 1e308)
     values[1::2] = -1e308
     raw = encode_sample(Kind.EST, 4, 1, ReferenceSample.from_vector(10.0, values), 0)
-    got = decode_sample(raw, 4, 10.0, 0.1)
+    with pytest.raises(WireError) as info:
+        decode_sample(raw, 4, 10.0, 0.1)
+    assert info.value.reason == "range"
+    values = np.full(18, 9.9e3)
+    values[1::2] = -9.9e3
+    got = decode_sample(encode_sample(Kind.EST, 4, 1, ReferenceSample.from_vector(10.0, values), 0), 4, 10.0, 0.1)
     np.testing.assert_array_equal(got.sample.to_vector(), values)
     assert got.sample.position.shape == (5, 3) and got.sample.yaw.shape == (3,)
 
