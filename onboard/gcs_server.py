@@ -518,6 +518,7 @@ class GcsServer:
             self.params.set(name, decode_value(spec.type, msg.param_value))  # type: ignore[attr-defined]
         except ParamError as exc:
             self.statustext(str(exc), mavlink.MAV_SEVERITY_WARNING)
+        self._save_signing(self._clock())  # as after a command: a restart must not make this frame fresh again
         self._send_param(self.params.index_of(name))  # the current value either way, as the protocol says
 
     # -- commands ----------------------------------------------------------------------------
