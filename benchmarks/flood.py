@@ -70,8 +70,8 @@ def forged_datagram() -> bytes:
 
 
 def flooder(host: str, port: int, rate: float, sources: int, duration_s: float) -> None:
-    """Send :func:`forged_datagram` at ``rate`` per second from ``sources`` sockets for ``duration_s``; prints the
-    datagrams sent and the CPU seconds it used."""
+    """Send :func:`forged_datagram` at ``rate`` per second from ``sources`` sockets for ``duration_s``; prints
+    ``ready`` when it starts, then the datagrams sent and the CPU seconds sending used."""
     data = forged_datagram()
     socks = []
     for _ in range(sources):
@@ -80,6 +80,8 @@ def flooder(host: str, port: int, rate: float, sources: int, duration_s: float) 
         s.setblocking(False)
         socks.append(s)
     sent, k = 0, 0
+    print("ready", flush=True)
+    cpu0 = time.process_time()
     start = time.monotonic()
     while (now := time.monotonic()) - start < duration_s:
         due = int((now - start) * rate)
@@ -91,7 +93,7 @@ def flooder(host: str, port: int, rate: float, sources: int, duration_s: float) 
             sent += 1
             k = (k + 1) % sources
         time.sleep(0.002)
-    cpu = time.process_time()
+    cpu = time.process_time() - cpu0
     print(json.dumps({"sent": sent, "wall_s": time.monotonic() - start, "cpu_s": cpu}), flush=True)
 
 
@@ -151,12 +153,13 @@ def run(window_s: float, rate: float, workdir: Path) -> dict:
                 if sources:
                     proc = subprocess.Popen([sys.executable, "-m", "benchmarks.flood", "--flooder", str(port),
                                              "--rate", str(rate), "--sources", str(sources),
-                                             "--duration", str(window_s + 1.0)],
+                                             "--duration", str(window_s + 0.8)],
                                             cwd=ROOT, stdout=subprocess.PIPE, text=True)
-                    time.sleep(0.5)  # the flood is on before the window opens
+                    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+                    time.sleep(0.3)  # the flood is on before the window opens
                 w = _window(link, mission.sim.control_period_s, window_s, agent_pid)
                 if proc is not None:
-                    flood = json.loads(proc.communicate(timeout=60)[0])
+                    flood = json.loads(proc.communicate(timeout=60)[0].strip().splitlines()[-1])
                     w["flood_sent_per_s"] = flood["sent"] / flood["wall_s"]
                     w["flooder_cpu_per_s"] = flood["cpu_s"] / flood["wall_s"]
                 sup.check()
