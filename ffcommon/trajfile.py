@@ -35,12 +35,15 @@ from ffcommon.polynomial import PiecewisePolynomial
 
 MAGIC = b"FFTJ"
 VERSION = 1
-_HEADER = struct.Struct("<4sHHBBBBB3xIId4d32s")
+_HEADER = struct.Struct("<4sHHBBBBB3sIId4d32s")
 HEADER_SIZE = _HEADER.size
 PHASES = {1: "formation", 2: "mission"}
 BASES = {0: "bernstein", 1: "monomial"}
 MAX_SEGMENTS = 1000
 MAX_ORDER = 20
+MIN_SEGMENT_DURATION_S = 1.0e-3
+"""Shortest segment (s): one control period at 1 kHz; below it ``T**4`` in the derivatives' divisions
+underflows toward zero (a 1e-300 s segment divided by zero) and no vehicle could follow it anyway."""
 MAX_SEGMENT_DURATION_S = 3600.0
 MAX_ABS_COEFFICIENT = 1.0e6
 
@@ -79,7 +82,7 @@ def encode(traj: TrajectoryFile) -> bytes:
         raise TrajectoryFileError("name", "mission name longer than 32 bytes")
     offset = np.asarray(traj.formation_offset, dtype="<f8").reshape(4)
     head = _HEADER.pack(MAGIC, VERSION, HEADER_SIZE, phase, basis, poly.order, poly.n_axes, traj.vehicle_id,
-                        poly.n_segments, 0, float(poly.start_time_s), *offset.tolist(), name)
+                        bytes(3), poly.n_segments, 0, float(poly.start_time_s), *offset.tolist(), name)
     body = head + np.asarray(poly.durations_s, dtype="<f8").tobytes() + np.asarray(poly.coefficients, dtype="<f8").tobytes()
     out = body + struct.pack("<I", zlib.crc32(body) & 0xFFFFFFFF)
     decode(out)  # never emit a file our own decoder would refuse
@@ -93,13 +96,13 @@ def decode(data: bytes, expected_vehicle_id: int | None = None, expected_phase: 
     ------
     TrajectoryFileError
         With ``reason`` one of ``truncated``, ``magic``, ``version``, ``size``,
-        ``crc``, ``phase``, ``basis``, ``order``, ``axes``, ``vehicle``,
-        ``segments``, ``durations``, ``coefficients``, ``name``.
+        ``crc``, ``reserved``, ``phase``, ``basis``, ``order``, ``axes``, ``vehicle``,
+        ``segments``, ``durations``, ``coefficients``, ``name``, ``header``.
     """
     if len(data) < HEADER_SIZE + 4:
         raise TrajectoryFileError("truncated", f"{len(data)} bytes is shorter than the {HEADER_SIZE + 4}-byte minimum")
-    (magic, version, header_size, phase, basis, order, axes, vehicle_id, n_seg, _reserved, start, dx, dy, dz, dpsi,
-     name) = _HEADER.unpack_from(data, 0)
+    (magic, version, header_size, phase, basis, order, axes, vehicle_id, reserved_a, n_seg, reserved_b, start, dx, dy,
+     dz, dpsi, name) = _HEADER.unpack_from(data, 0)
     if magic != MAGIC:
         raise TrajectoryFileError("magic", f"not a formflight trajectory file (magic {magic!r})")
     if version != VERSION:
@@ -121,6 +124,9 @@ def decode(data: bytes, expected_vehicle_id: int | None = None, expected_phase: 
     actual = zlib.crc32(data[: expected_len - 4]) & 0xFFFFFFFF
     if crc != actual:
         raise TrajectoryFileError("crc", f"CRC-32 mismatch (file says {crc:08x}, content gives {actual:08x})")
+    if reserved_a != bytes(3) or reserved_b != 0:
+        raise TrajectoryFileError("reserved", f"reserved header bytes 13..15 ({reserved_a.hex()}) and 20..23 "
+                                              f"({reserved_b:08x}) must be zero")
     if phase not in PHASES:
         raise TrajectoryFileError("phase", f"unknown phase code {phase}")
     if basis not in BASES:
@@ -136,8 +142,11 @@ def decode(data: bytes, expected_vehicle_id: int | None = None, expected_phase: 
     durations = np.frombuffer(data, dtype="<f8", count=n_seg, offset=HEADER_SIZE).astype(float)
     coeffs = np.frombuffer(data, dtype="<f8", count=n_seg * axes * (order + 1),
                            offset=HEADER_SIZE + 8 * n_seg).astype(float).reshape(n_seg, axes, order + 1)
-    if not np.all(np.isfinite(durations)) or np.any(durations <= 0) or np.any(durations > MAX_SEGMENT_DURATION_S):
-        raise TrajectoryFileError("durations", f"segment durations must be in (0, {MAX_SEGMENT_DURATION_S}] s")
+    bad = ~((durations >= MIN_SEGMENT_DURATION_S) & (durations <= MAX_SEGMENT_DURATION_S))  # NaN is bad too
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise TrajectoryFileError("durations", f"segment {k} lasts {durations[k]:.6g} s; segment durations must be "
+                                               f"in [{MIN_SEGMENT_DURATION_S:g}, {MAX_SEGMENT_DURATION_S:g}] s")
     if not np.all(np.isfinite(coeffs)) or np.any(np.abs(coeffs) > MAX_ABS_COEFFICIENT):
         raise TrajectoryFileError("coefficients", f"coefficients must be finite and within ±{MAX_ABS_COEFFICIENT:g}")
     offset = np.array([dx, dy, dz, dpsi])

@@ -41,6 +41,7 @@ from onboard.indi import IndiController
 from onboard.observer import LeaderObserver
 from onboard.params import standard_parameters
 from onboard.phases import CommandResult, FailsafeAction, FailsafeSettings, Phase, PhaseMachine
+from onboard.plan_check import plan_limits
 from onboard.smc import SmcController
 from onboard.signing import agent_link_signing
 from onboard.zenoh_transport import ConsensusTransport
@@ -297,10 +298,11 @@ class Agent:
         return self.phases.hold(self.now, "commanded")
 
     def stage(self, traj: TrajectoryFile) -> CommandResult:
-        """Keep a checked trajectory file."""
+        """Keep a checked trajectory file: one of this mission, within the vehicle's limits, starting where
+        the vehicle is (:meth:`onboard.phases.PhaseMachine.stage`)."""
         if traj.mission_name != self.mission.name:
             return CommandResult(False, f"file is for mission {traj.mission_name!r}, not {self.mission.name!r}")
-        return self.phases.stage(traj)
+        return self.phases.stage(traj, plan_limits(self.mission))
 
     def start(self, phase: str, start_time_s: float, follower_duration_s: float) -> CommandResult:
         """Schedule ``phase`` at vehicle time ``start_time_s``."""

@@ -9,8 +9,10 @@ Remove/Create/Remove directory, Truncate, Rename and CalcFileCRC32.
 A repeated request (byte-identical to the previous one from that client,
 sequence number included: its reply was lost) gets the previous replies again
 without being executed twice, as the protocol requires. Paths are confined
-to the staging folder; files are capped in size so a client cannot fill the
-disk. A session idle for ``SESSION_IDLE_S`` is reclaimed (never completed)
+to the staging folder; each file is capped in size and the folder has a quota
+(bytes and entries), so a client cannot fill the disk: past it a write,
+create, truncate or make-directory is answered with NAK ``FAIL_ERRNO`` +
+``ENOSPC`` (MAVLink FTP has no "no space" code of its own). A session idle for ``SESSION_IDLE_S`` is reclaimed (never completed)
 when a new one is needed, so a GCS that died mid-upload cannot block the
 next one. When a write session ends (TerminateSession), ``on_file_written`` is
 called with the file's path; the agent decodes and stages trajectory files
@@ -37,6 +39,15 @@ SESSION_IDLE_S = 10.0
 MAX_CLIENTS = 8
 """Clients whose last reply is kept for retries."""
 MAX_FILE_BYTES = 4 * 1024 * 1024
+"""Largest file (bytes)."""
+MAX_TOTAL_BYTES = 16 * 1024 * 1024
+"""Quota: sum of the sizes of every file under the root (bytes)."""
+MAX_ENTRIES = 256
+"""Quota: files and folders under the root (the root itself not counted)."""
+_GROWING = frozenset((Opcode.CREATE_FILE, Opcode.OPEN_FILE_WO, Opcode.CREATE_DIRECTORY, Opcode.TRUNCATE_FILE))
+"""Path opcodes that may add an entry or bytes: checked against the quota before they run."""
+_CHANGING = _GROWING | {Opcode.REMOVE_FILE, Opcode.REMOVE_DIRECTORY, Opcode.RENAME}
+"""Path opcodes after which the usage is counted again."""
 BURST_CHUNKS = 32
 """Replies in one BurstReadFile answer before the client must ask again."""
 
@@ -87,6 +98,7 @@ class FtpServer:
         self._sessions: dict[int, _Session] = {}
         self._last: dict[tuple[int, int], tuple[FtpMessage, list[FtpMessage]]] = {}
         self.stats = FtpStats()
+        self._bytes, self._entries = self.usage()
 
     # -- entry point -------------------------------------------------------------
     def handle(self, client: tuple[int, int], req: FtpMessage) -> list[FtpMessage]:
@@ -110,6 +122,18 @@ class FtpServer:
         """Whether a write session is open on ``client_path``."""
         path = self._resolve(client_path)
         return path is not None and any(s.writable and s.path == path for s in self._sessions.values())
+
+    def usage(self) -> tuple[int, int]:
+        """Bytes of every file and number of entries (files and folders) under the root, counted now."""
+        size, entries = 0, 0
+        for folder, dirs, files in os.walk(self.root):
+            entries += len(dirs) + len(files)
+            for name in files:
+                try:
+                    size += os.lstat(os.path.join(folder, name)).st_size
+                except OSError:
+                    pass
+        return size, entries
 
     def close(self) -> None:
         """Close every open session (no completion callbacks)."""
@@ -180,7 +204,19 @@ class FtpServer:
         path = self._resolve(req.path)
         if path is None:
             return [mavftp.nak(req, FtpErrorCode.FILE_PROTECTED)]
-        return handler(req, path)
+        if op in _GROWING and self._over_quota(op, req, path):
+            return [mavftp.nak(req, FtpErrorCode.FAIL_ERRNO, errno_codes.ENOSPC)]
+        try:
+            return handler(req, path)
+        finally:
+            if op in _CHANGING:
+                self._bytes, self._entries = self.usage()
+
+    def _over_quota(self, op: Opcode, req: FtpMessage, path: Path) -> bool:
+        """Whether ``op`` on ``path`` would take the folder past :data:`MAX_ENTRIES` or :data:`MAX_TOTAL_BYTES`."""
+        if op == Opcode.TRUNCATE_FILE:
+            return path.is_file() and self._bytes + max(0, req.offset - path.stat().st_size) > MAX_TOTAL_BYTES
+        return not path.exists() and self._entries + 1 > MAX_ENTRIES
 
     # -- sessions ------------------------------------------------------------------
     def _session_io(self, req: FtpMessage) -> list[FtpMessage]:
@@ -195,9 +231,13 @@ class FtpServer:
                 return [mavftp.nak(req, FtpErrorCode.FAIL_ERRNO, errno_codes.EFBIG)]
             if req.size != len(req.data):
                 return [mavftp.nak(req, FtpErrorCode.INVALID_DATA_SIZE)]
+            growth = max(0, req.offset + len(req.data) - os.fstat(s.handle.fileno()).st_size)
+            if self._bytes + growth > MAX_TOTAL_BYTES:
+                return [mavftp.nak(req, FtpErrorCode.FAIL_ERRNO, errno_codes.ENOSPC)]
             s.handle.seek(req.offset)
             s.handle.write(req.data)
             s.handle.flush()
+            self._bytes += growth
             self.stats.bytes_written += len(req.data)
             return [mavftp.ack(req, size=0)]
         if s.writable:

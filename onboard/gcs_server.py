@@ -473,14 +473,9 @@ class GcsServer:
                 return self._verdict(agent.disarm(force=p[1] == FORCE_MAGIC))
             return mavlink.MAV_RESULT_DENIED, 0, f"param1 must be 0 or 1, got {p[0]}"
         if command == mavlink.MAV_CMD_NAV_TAKEOFF:
-            alt = extra[2] if not is_int else float(extra[2])
-            if not math.isfinite(alt) or alt <= 0.0:
-                alt = self.params.get("MIS_TAKEOFF_ALT") if "MIS_TAKEOFF_ALT" in self.params else float("nan")
-            if "MIS_TAKEOFF_ALT" in self.params:
-                spec = self.params.spec("MIS_TAKEOFF_ALT")
-                if not spec.minimum <= alt <= spec.maximum:
-                    return (mavlink.MAV_RESULT_DENIED, 0,
-                            f"take-off altitude {alt:g} m outside [{spec.minimum:g}, {spec.maximum:g}] m")
+            alt, refused = self._takeoff_altitude(float(extra[2]))
+            if refused:
+                return mavlink.MAV_RESULT_DENIED, 0, refused
             return self._verdict(agent.takeoff(alt))
         if command == mavlink.MAV_CMD_NAV_LAND:
             return self._verdict(agent.land())
@@ -506,7 +501,10 @@ class GcsServer:
         if command == gcslink.MAV_CMD_FF_SCHEDULE_TAKEOFF:
             if not is_int:
                 return mavlink.MAV_RESULT_DENIED, 0, "send this command as COMMAND_INT (x = take-off ms)"
-            return self._verdict(agent.schedule_takeoff(int(extra[0]) / 1000.0, float(p[0])))
+            alt, refused = self._takeoff_altitude(float(p[0]))
+            if refused:
+                return mavlink.MAV_RESULT_DENIED, 0, refused
+            return self._verdict(agent.schedule_takeoff(int(extra[0]) / 1000.0, alt))
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             if not math.isfinite(p[1]):
                 return mavlink.MAV_RESULT_DENIED, 0, f"interval {p[1]} is not a number of microseconds"
@@ -518,6 +516,18 @@ class GcsServer:
         if command == mavlink.MAV_CMD_DO_SET_MODE:
             return self._set_mode(p)
         return mavlink.MAV_RESULT_UNSUPPORTED, 0, ""
+
+    def _takeoff_altitude(self, requested_m: float) -> tuple[float, str]:
+        """The altitude (m) a take-off command asks for (NaN or ≤ 0: ``MIS_TAKEOFF_ALT``) and, if it is outside
+        that parameter's limits, why it is refused; the one check of NAV_TAKEOFF and the scheduled take-off."""
+        alt = requested_m
+        if not math.isfinite(alt) or alt <= 0.0:
+            alt = self.params.get("MIS_TAKEOFF_ALT") if "MIS_TAKEOFF_ALT" in self.params else float("nan")
+        if "MIS_TAKEOFF_ALT" in self.params:
+            spec = self.params.spec("MIS_TAKEOFF_ALT")
+            if not spec.minimum <= alt <= spec.maximum:
+                return alt, f"take-off altitude {alt:g} m outside [{spec.minimum:g}, {spec.maximum:g}] m (MIS_TAKEOFF_ALT)"
+        return alt, ""
 
     def _set_mode(self, p: tuple) -> tuple[int, int, str]:
         # MAVSDK's hold() on a non-ArduPilot vehicle sends PX4's AUTO.LOITER; the PX4 modes that
@@ -592,9 +602,16 @@ class GcsServer:
             self.statustext(f"{ftp_path} rejected: the vehicle is booting; upload it again once it reports STANDBY",
                             mavlink.MAV_SEVERITY_ERROR)
             return
+        phase = {gcslink.trajectory_path(p): p for p in gcslink.PHASE_CODES}.get(ftp_path)
+        if phase is None:  # only the phases' own paths stage: what a start or the upload guard names is what flies
+            paths = " or ".join(gcslink.trajectory_path(p) for p in gcslink.PHASE_CODES)
+            self.last_rejection[ftp_path] = (gcslink.UploadReason.PHASE, f"not a trajectory path (use {paths})")
+            self.statustext(f"{ftp_path} rejected: trajectory files are staged from {paths} only; previous plan kept",
+                            mavlink.MAV_SEVERITY_ERROR)
+            return
         data = path.read_bytes()
         try:
-            traj = trajfile.decode(data, expected_vehicle_id=self.config.vehicle_id)
+            traj = trajfile.decode(data, expected_vehicle_id=self.config.vehicle_id, expected_phase=phase)
         except TrajectoryFileError as exc:
             reason = gcslink.REASON_BY_DECODER_CODE.get(exc.reason, gcslink.UploadReason.CORRUPT)
             self.last_rejection[ftp_path] = (reason, f"{exc.reason}: {exc.detail}")
@@ -603,7 +620,9 @@ class GcsServer:
             return
         res = self.agent.stage(traj)
         if not res.accepted:
-            self.last_rejection[ftp_path] = (gcslink.UploadReason.PHASE, res.reason)
+            # beyond the vehicle's limits is a content check (CORRUPT); the rest: wrong phase, mission or role
+            why = gcslink.UploadReason.CORRUPT if res.code == "limits" else gcslink.UploadReason.PHASE
+            self.last_rejection[ftp_path] = (why, res.reason)
             self.statustext(f"{ftp_path} rejected: {res.reason}; previous plan kept", mavlink.MAV_SEVERITY_ERROR)
             return
         crc = gcslink.plan_crc(data)

@@ -13,6 +13,8 @@ and identical in every harness.
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -23,6 +25,7 @@ from ffcommon.polynomial import PiecewisePolynomial, bernstein_to_monomial_matri
 from ffcommon.quaternion import to_euler_zyx
 from ffcommon.reference import ReferenceSample
 from ffcommon.trajfile import TrajectoryFile
+from onboard.plan_check import PlanLimits, check_plan, start_distance
 
 
 class Phase(IntEnum):
@@ -90,6 +93,9 @@ class FailsafeSettings:
     """What to do when the measured position leaves the geofence."""
     land_speed_m_s: float = 0.6
     """Descent speed of a landing (m/s)."""
+    hold_brake_m_s2: float = 5.0
+    """Peak deceleration (m/s²) of a hold at speed: the reference brakes and comes back to the hold point
+    (:func:`brake_and_return`), so the controller gets the braking as feed-forward, not as a position step."""
     disarm_after_touchdown_s: float = 1.0
     """Time on the ground after a landing before disarming (s)."""
 
@@ -102,10 +108,34 @@ class CommandResult:
     """Whether the command took effect."""
     reason: str = ""
     """Why it was refused (or a note when accepted)."""
+    code: str = ""
+    """What kind of refusal: ``"limits"`` for a trajectory beyond the vehicle's limits or away from it;
+    empty otherwise."""
 
 
+@dataclass(frozen=True)
+class _Staged:
+    """A staged trajectory file and the limits it was checked against (None: unchecked)."""
+
+    traj: TrajectoryFile
+    limits: PlanLimits | None
+
+
+FENCE_HOLD_INSET_M = 0.5
+"""A geofence hold holds the breach point moved this far (m) inside the fence on the axes it crossed."""
+VELOCITY_WINDOW_S = 0.05
+"""The measured velocity of a hold is the mean over the ticks of the last this many seconds."""
+HOLD_BRAKE_SPEED_M_S = 0.5
+"""Below this measured speed (m/s) a hold is a hover at the hold point; above it the hold brakes first."""
+_BRAKE_SHAPE = np.array([0.0, 1.0, 0.0, 0.0, -20.0, 45.0, -36.0, 10.0])
+"""h(s) = s − 20s⁴ + 45s⁵ − 36s⁶ + 10s⁷: h(0) = 0, h'(0) = 1; h and its first three derivatives vanish
+at s = 1; h ≥ 0 on [0, 1]."""
+_BRAKE_PEAK = 5.0284
+"""max |h''(s)| on [0, 1]."""
 ARM_LEAD_S = 0.5
 """A scheduled take-off arms this long (s) before the climb, so the rotors idle first."""
+MAX_SCHEDULE_AHEAD_S = 3600.0
+"""A scheduled take-off or phase start may lie at most this far (s, vehicle time) ahead."""
 
 _GROUND_DRIVE = {Phase.IDLE: Drive.OFF, Phase.ARMED: Drive.IDLE}
 """Drive of the phases on the ground; every other phase flies."""
@@ -131,6 +161,23 @@ def rest_to_rest(start_time_s: float, duration_s: float, p0: np.ndarray, p1: np.
     coeffs[0] = np.outer(b - a, shape)
     coeffs[0, :, 0] += a
     return PiecewisePolynomial(start_time_s, np.array([max(duration_s, 1e-3)]), coeffs, "monomial")
+
+
+def brake_and_return(start_time_s: float, p0: np.ndarray, v0: np.ndarray, yaw: float,
+                     accel_m_s2: float) -> PiecewisePolynomial:
+    """Leave ``p0`` (NED, m) with velocity ``v0`` (m/s), brake and come back to rest at ``p0`` (degree 7).
+
+    ``p(τ) = p0 + v0 T h(τ)`` with the shape h of :data:`_BRAKE_SHAPE` and ``T = 5.03 ‖v0‖ / accel_m_s2``, so
+    the peak acceleration is ``accel_m_s2``; the farthest point is ``1.14 ‖v0‖² / accel_m_s2`` beyond ``p0``
+    (a constant deceleration stops in half that, with a jerk step at each end). The yaw is held.
+    """
+    v = np.asarray(v0, dtype=float)
+    duration = max(_BRAKE_PEAK * float(np.linalg.norm(v)) / accel_m_s2, 1e-3)
+    coeffs = np.zeros((1, 4, 8))
+    coeffs[0, :3] = np.outer(v * duration, _BRAKE_SHAPE)
+    coeffs[0, :3, 0] += np.asarray(p0, dtype=float)
+    coeffs[0, 3, 0] = yaw
+    return PiecewisePolynomial(start_time_s, np.array([duration]), coeffs, "monomial")
 
 
 def sample_polynomial(poly: PiecewisePolynomial, t: float) -> ReferenceSample:
@@ -205,6 +252,15 @@ class _ProfileSampler:
         return ReferenceSample(t, pos, yaw)
 
 
+def _schedule_problem(what: str, time_s: float, now: float) -> str:
+    """Why a command's vehicle time ``time_s`` is not plausible at ``now`` (empty if it is)."""
+    if not math.isfinite(time_s) or time_s < now:
+        return f"{what} time {time_s:.3f} s is in the past or not a number (now {now:.3f} s)"
+    if time_s > now + MAX_SCHEDULE_AHEAD_S:
+        return (f"{what} time {time_s:.3f} s is more than {MAX_SCHEDULE_AHEAD_S:g} s ahead (now {now:.3f} s)")
+    return ""
+
+
 class PhaseMachine:
     """Phases and failsafes of one agent.
 
@@ -232,8 +288,12 @@ class PhaseMachine:
         self.phase = Phase.IDLE
         self._profile: PiecewisePolynomial | None = None  # take-off / landing / phase trajectory
         self._hold: ReferenceSample | None = None
-        self._staged: dict[str, TrajectoryFile] = {}
-        self._pending: dict[str, tuple[float, float]] = {}  # phase -> (start time, follower duration)
+        self._staged: dict[str, _Staged] = {}
+        # phase -> (start time, follower duration, the file the start pinned: what it flies whatever is staged later)
+        self._pending: dict[str, tuple[float, float, _Staged | None]] = {}
+        self._measured: np.ndarray | None = None  # the measured position of the last tick (NED, m)
+        self._track: deque[tuple[float, np.ndarray]] = deque(maxlen=6)  # (time, measured position), last ticks
+        self._fence_breached = False  # the geofence action was taken and the vehicle is still outside
         self._scheduled_takeoff: tuple[float, float] | None = None  # (vehicle time, altitude)
         self._mission_end_s = np.inf
         self._last_ref: ReferenceSample | None = None
@@ -265,8 +325,8 @@ class PhaseMachine:
         """Climb from ``position`` to ``altitude_m`` above ground, then hover."""
         if self.phase != Phase.ARMED:
             return CommandResult(False, f"take-off needs phase ARMED, not {self.phase.name}")
-        if not altitude_m > 0.2:
-            return CommandResult(False, f"take-off altitude {altitude_m} m is too low")
+        if not 0.2 < altitude_m < math.inf:
+            return CommandResult(False, f"take-off altitude {altitude_m} m is too low or not a number")
         p0 = np.asarray(position, dtype=float)
         p1 = np.array([p0[0], p0[1], -altitude_m])
         self._profile = rest_to_rest(now, self.climb_time_s, p0, p1, yaw, yaw)
@@ -276,21 +336,22 @@ class PhaseMachine:
         """Arm and take off at vehicle time ``start_time_s`` (a synchronised start of the team)."""
         if self.phase not in (Phase.IDLE, Phase.ARMED):
             return CommandResult(False, f"a scheduled take-off needs the vehicle on the ground, not {self.phase.name}")
-        if start_time_s < now:
-            return CommandResult(False, f"take-off time {start_time_s:.3f} s is in the past (now {now:.3f} s)")
-        if not altitude_m > 0.2:
-            return CommandResult(False, f"take-off altitude {altitude_m} m is too low")
+        late = _schedule_problem("take-off", start_time_s, now)
+        if late:
+            return CommandResult(False, late)
+        if not 0.2 < altitude_m < math.inf:
+            return CommandResult(False, f"take-off altitude {altitude_m} m is too low or not a number")
         self._scheduled_takeoff = (float(start_time_s), float(altitude_m))
         return CommandResult(True, f"take-off to {altitude_m:g} m at t = {start_time_s:.3f} s")
 
     def land(self, now: float, reason: str = "") -> CommandResult:
-        """Descend where the vehicle is and disarm on the ground."""
+        """Descend from where the vehicle is (the measured position of the last tick) and disarm on the ground."""
         if self.phase not in _AIRBORNE:
             return CommandResult(False, f"not flying (phase {self.phase.name})")
         if self.phase == Phase.LANDING:
             return CommandResult(True, "already landing")
         ref = self._current_reference(now)
-        p0 = ref.position[0].copy()
+        p0 = (self._measured if self._measured is not None else ref.position[0]).copy()
         p1 = np.array([p0[0], p0[1], 0.05])  # aim slightly below ground so contact is certain
         duration = max(abs(p1[2] - p0[2]) / self.failsafe.land_speed_m_s, 1.0)
         self._profile = rest_to_rest(now, duration, p0, p1, float(ref.yaw[0]), float(ref.yaw[0]))
@@ -298,27 +359,86 @@ class PhaseMachine:
         self._land_at_s = None
         return self._enter(Phase.LANDING, now, reason)
 
-    def hold(self, now: float, reason: str = "") -> CommandResult:
-        """Hold the current reference point."""
+    def hold(self, now: float, reason: str = "", at: np.ndarray | None = None) -> CommandResult:
+        """Hold where the vehicle is: ``at``, else the measured position of the last tick (NED, m).
+
+        Not the reference: when the plan runs away from the vehicle (or the vehicle lags it at speed) the
+        reference is somewhere the vehicle must not go. In normal flight this is PX4's hold. Faster than
+        :data:`HOLD_BRAKE_SPEED_M_S` (measured over the last ticks) the reference brakes from the measured
+        velocity and comes back to the hold point (:func:`brake_and_return`): a bare position step would
+        leave the braking to the controller's capped feedback, which overshoots by many metres and
+        oscillates. The yaw held is the reference's.
+        """
         if self.phase not in _AIRBORNE or self.phase == Phase.LANDING:
             return CommandResult(False, f"cannot hold in phase {self.phase.name}")
         ref = self._current_reference(now)
-        self._hold = ReferenceSample.hover(now, ref.position[0], float(ref.yaw[0]))
-        self._profile, self._pending = None, {}
+        point = np.array(at if at is not None else self._measured if self._measured is not None else ref.position[0],
+                         dtype=float)
+        yaw = float(ref.yaw[0])
+        self._hold = ReferenceSample.hover(now, point, yaw)
+        velocity = self._measured_velocity()
+        self._profile = None
+        if float(np.linalg.norm(velocity)) > HOLD_BRAKE_SPEED_M_S:  # at speed: brake, then come back to the point
+            self._profile = brake_and_return(now, point, velocity, yaw, self.failsafe.hold_brake_m_s2)
+        self._pending = {}
         return self._enter(Phase.HOVER, now, reason)
 
-    def stage(self, traj: TrajectoryFile) -> CommandResult:
-        """Keep a checked trajectory file until a start command flies it."""
+    def _braking(self, now: float) -> bool:
+        """Whether a hold at speed is still braking (its profile leaves the hold point and comes back)."""
+        return self.phase in _HOLD_PHASES and self._profile is not None and now < self._profile.end_time_s
+
+    def _measured_velocity(self) -> np.ndarray:
+        """Velocity (NED, m/s) from the measured positions of the last ticks within :data:`VELOCITY_WINDOW_S`
+        (zero without two of them)."""
+        t1, p1 = self._track[-1] if self._track else (0.0, None)
+        for t0, p0 in self._track:
+            if t1 - VELOCITY_WINDOW_S <= t0 < t1:
+                return (p1 - p0) / (t1 - t0)
+        return np.zeros(3)
+
+    def stage(self, traj: TrajectoryFile, limits: PlanLimits | None = None) -> CommandResult:
+        """Keep a checked trajectory file until a start command flies it.
+
+        With ``limits`` the trajectory must lie within them over its whole duration
+        (:func:`onboard.plan_check.check_plan`), and a formation-phase one must start within
+        ``limits.start_tolerance_m`` of the vehicle (when its position is known); the start and the
+        phase's beginning check the start position again. A refusal keeps the previously staged file.
+        """
         if traj.vehicle_id != self.vehicle_id:
             return CommandResult(False, f"file is for vehicle {traj.vehicle_id}")
         if traj.phase == "mission" and not self.is_leader:
             return CommandResult(False, "followers fly the observer in the mission phase, not a file")
-        self._staged[traj.phase] = traj
+        if limits is not None:
+            verdict = check_plan(traj.polynomial, limits)
+            if not verdict.passed:
+                return CommandResult(False, f"{traj.phase} trajectory beyond the vehicle's limits: {verdict.problem}",
+                                     "limits")
+            far = self._start_problem(traj, limits) if traj.phase == "formation" else ""
+            if far:
+                return CommandResult(False, far, "limits")
+        self._staged[traj.phase] = _Staged(traj, limits)
         return CommandResult(True, f"{traj.phase} trajectory staged ({traj.polynomial.n_segments} segments)")
 
     def staged(self, phase: str) -> TrajectoryFile | None:
         """The staged file of ``phase``, if any."""
-        return self._staged.get(phase)
+        entry = self._staged.get(phase)
+        return entry.traj if entry is not None else None
+
+    def _start_problem(self, traj: TrajectoryFile, limits: PlanLimits) -> str:
+        """Why ``traj`` does not start where the vehicle is (empty if it does, or the position is unknown).
+
+        On the ground and in the climb only the horizontal distance counts: the trajectory starts at the
+        take-off altitude.
+        """
+        if self._measured is None:
+            return ""
+        horizontal = self.phase in (Phase.IDLE, Phase.ARMED, Phase.TAKEOFF)
+        d = start_distance(traj.polynomial, self._measured, horizontal)
+        if d <= limits.start_tolerance_m:
+            return ""
+        where = "horizontally " if horizontal else ""
+        return (f"the {traj.phase} trajectory starts {d:.2f} m {where}from the vehicle at "
+                f"{np.round(self._measured, 2).tolist()} (at most {limits.start_tolerance_m:g} m)")
 
     def start(self, phase: str, start_time_s: float, now: float, follower_duration_s: float = 0.0) -> CommandResult:
         """Schedule a phase at absolute vehicle time ``start_time_s``.
@@ -328,8 +448,9 @@ class PhaseMachine:
         """
         if phase not in ("formation", "mission"):
             return CommandResult(False, f"unknown phase {phase!r}")
-        if start_time_s < now:
-            return CommandResult(False, f"start time {start_time_s:.3f} s is in the past (now {now:.3f} s)")
+        late = _schedule_problem("start", start_time_s, now)
+        if late:
+            return CommandResult(False, late)
         grounded_but_scheduled = (self._scheduled_takeoff is not None and self.phase in (Phase.IDLE, Phase.ARMED)
                                   and start_time_s >= self._scheduled_takeoff[0] + self.climb_time_s)
         if self.phase not in (Phase.TAKEOFF, Phase.HOVER, Phase.FORMATION) and not grounded_but_scheduled:
@@ -339,7 +460,13 @@ class PhaseMachine:
             return CommandResult(False, f"no valid {phase} trajectory staged")
         if not needs_file and not follower_duration_s > 0.0:
             return CommandResult(False, "a follower's mission start needs its duration")
-        self._pending[phase] = (start_time_s, follower_duration_s)
+        pinned = self._staged[phase] if needs_file else None
+        if pinned is not None and pinned.limits is not None and phase == "formation":
+            far = self._start_problem(pinned.traj, pinned.limits)
+            if far:
+                return CommandResult(False, far, "limits")
+        # the start keeps the file it was given: an upload before the start time is staged for a later start
+        self._pending[phase] = (start_time_s, follower_duration_s, pinned)
         return CommandResult(True, f"{phase} phase at t = {start_time_s:.3f} s")
 
     # -- per period ------------------------------------------------------------
@@ -351,6 +478,8 @@ class PhaseMachine:
         the yaw of that attitude (computed only in the period the take-off starts).
         """
         pos = np.asarray(measured_position, dtype=float)
+        self._measured = pos
+        self._track.append((now, pos))
         if self._scheduled_takeoff is not None:
             t0, altitude = self._scheduled_takeoff
             if self.phase == Phase.IDLE and now >= t0 - ARM_LEAD_S:
@@ -362,10 +491,10 @@ class PhaseMachine:
                 if not result.accepted:
                     self.events.append(f"scheduled take-off failed: {result.reason}")
         if self._pending:
-            for phase, (t0, dur) in sorted(self._pending.items(), key=lambda kv: kv[1][0]):
-                if now >= t0:
+            for phase, (t0, dur, pinned) in sorted(self._pending.items(), key=lambda kv: kv[1][0]):
+                if now >= t0 and phase in self._pending:  # a refused begin holds, which drops the later starts
                     del self._pending[phase]
-                    self._begin(phase, t0, dur, now)
+                    self._begin(phase, t0, dur, pinned, now)
         if self.phase == Phase.TAKEOFF and self._profile is not None and now >= self._profile.end_time_s:
             self._hold = self._sample(now)
             self._hold = ReferenceSample.hover(now, self._hold.position[0], float(self._hold.yaw[0]))
@@ -394,8 +523,16 @@ class PhaseMachine:
             self.land(now, "failsafe: hold time over, landing")
             return
         if flying and self._outside_fence(fs, pos):
-            self._act(fs.geofence_action, now, f"failsafe: geofence breach at {np.round(pos, 2).tolist()}")
+            if not self._fence_breached:  # act once per breach: a hold repeated every period would chase the vehicle
+                self._fence_breached = True
+                # hold a little inside: a vehicle hovering on the fence would breach it again on every noise crossing
+                inside = np.clip(pos, np.add(fs.geofence_min_m, FENCE_HOLD_INSET_M),
+                                 np.subtract(fs.geofence_max_m, FENCE_HOLD_INSET_M))
+                self._act(fs.geofence_action, now, f"failsafe: geofence breach at {np.round(pos, 2).tolist()}",
+                          hold_at=inside)
             return
+        if self._fence_breached and not self._braking(now):  # the breach ends inside, once the hold has braked
+            self._fence_breached = False
         if not gcs_alive and flying and not self._gcs_lost:
             self._gcs_lost = True
             self._act(fs.gcs_loss_action, now, "failsafe: GCS link lost")
@@ -418,25 +555,33 @@ class PhaseMachine:
         x, y, z = pos.tolist()
         return x < lo[0] or y < lo[1] or z < lo[2] or x > hi[0] or y > hi[1] or z > hi[2]
 
-    def _act(self, action: FailsafeAction, now: float, reason: str) -> None:
+    def _act(self, action: FailsafeAction, now: float, reason: str, hold_at: np.ndarray | None = None) -> None:
+        """Carry out a failsafe ``action``; a hold holds ``hold_at`` if given, else the measured position."""
         self.failsafe_reason = reason
         if action == FailsafeAction.CONTINUE:
             self.events.append(reason + ": continuing the loaded plan")
         elif action == FailsafeAction.HOLD:
-            self.hold(now, reason + ": holding")
+            self.hold(now, reason + ": holding", hold_at)
         elif action == FailsafeAction.LAND:
             self.land(now, reason + ": landing")
         else:
-            self.hold(now, reason + f": holding, landing in {self.failsafe.hold_then_land_s:g} s")
+            self.hold(now, reason + f": holding, landing in {self.failsafe.hold_then_land_s:g} s", hold_at)
             self._land_at_s = now + self.failsafe.hold_then_land_s
 
-    def _begin(self, phase: str, t0: float, duration: float, now: float) -> None:
+    def _begin(self, phase: str, t0: float, duration: float, pinned: _Staged | None, now: float) -> None:
+        """Begin ``phase`` (its start time ``t0`` has come) with the file its start pinned."""
+        if pinned is not None and pinned.limits is not None:
+            d = start_distance(pinned.traj.polynomial, self._measured, False) if self._measured is not None else 0.0
+            if d > pinned.limits.start_tolerance_m:
+                self.hold(now, f"{phase} phase not begun: its trajectory starts {d:.2f} m from the vehicle "
+                               f"(at most {pinned.limits.start_tolerance_m:g} m)")
+                return
         if phase == "formation":
-            traj = self._staged["formation"]
+            traj = pinned.traj
             self._profile = traj.polynomial.shifted(t0 + traj.polynomial.start_time_s)
             self._enter(Phase.FORMATION, now)
         elif self.is_leader:
-            traj = self._staged["mission"]
+            traj = pinned.traj
             self._profile = traj.polynomial.shifted(t0 + traj.polynomial.start_time_s)
             self._mission_end_s = self._profile.end_time_s
             self._enter(Phase.MISSION, now)
@@ -446,6 +591,7 @@ class PhaseMachine:
             self._enter(Phase.MISSION, now, "following the observer")
 
     def _enter(self, phase: Phase, now: float, note: str = "") -> CommandResult:
+        """Switch to ``phase`` and report it."""
         old = self.phase
         self.phase = phase
         if phase != Phase.LANDING:
@@ -502,7 +648,8 @@ class PhaseMachine:
         return sampler.sample(now)
 
     def _current_reference(self, now: float) -> ReferenceSample:
-        if self._profile is not None and self.phase in _PROFILE_PHASES:
+        # a hold phase has a profile only while a hold at speed brakes (it ends at rest at the hold point)
+        if self._profile is not None and (self.phase in _PROFILE_PHASES or self.phase in _HOLD_PHASES):
             return self._sample(now)
         if self._hold is not None and self.phase in _HOLD_PHASES:
             return ReferenceSample(now, self._hold.position, self._hold.yaw)

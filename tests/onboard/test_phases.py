@@ -78,14 +78,14 @@ def test_follower_tracks_estimate_plus_offset_and_observer_failsafe() -> None:
     m = PhaseMachine(2, False, np.array([3.5, -3.5, 0.0, 0.0]), climb_time_s=2.0, failsafe=fs)
     t = _airborne(m)
     assert m.start("mission", t + 0.1, t, 10.0).accepted
-    m.tick(t + 0.1, np.zeros(3), gcs_alive=True, observer_ok=True)
+    m.tick(t + 0.1, np.array([13.4, -3.4, -4.1]), gcs_alive=True, observer_ok=True)
     assert m.phase == Phase.MISSION and m.follows_observer
     est = ReferenceSample.hover(t + 0.1, np.array([10.0, 0.0, -4.0]))
     ref = m.reference(t + 0.1, est)
     np.testing.assert_allclose(ref.position[0], [13.5, -3.5, -4.0])
-    m.tick(t + 0.2, np.zeros(3), gcs_alive=True, observer_ok=False)
+    m.tick(t + 0.2, np.array([13.4, -3.4, -4.1]), gcs_alive=True, observer_ok=False)
     assert m.phase == Phase.HOVER and "observer" in m.failsafe_reason
-    np.testing.assert_allclose(m.reference(t + 0.3).position[0], [13.5, -3.5, -4.0])
+    np.testing.assert_allclose(m.reference(t + 0.3).position[0], [13.4, -3.4, -4.1])  # where it is, not the plan
     m.tick(t + 2.3, np.zeros(3), gcs_alive=True, observer_ok=False)
     assert m.phase == Phase.LANDING
 
