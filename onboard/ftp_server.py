@@ -12,11 +12,11 @@ without being executed twice, as the protocol requires. Paths are confined
 to the staging folder; each file is capped in size and the folder has a quota
 (bytes and entries), so a client cannot fill the disk: past it a write,
 create, truncate or make-directory is answered with NAK ``FAIL_ERRNO`` +
-``ENOSPC`` (MAVLink FTP has no "no space" code of its own). A session idle for ``SESSION_IDLE_S`` is reclaimed (never completed)
-when a new one is needed, so a GCS that died mid-upload cannot block the
-next one. When a write session ends (TerminateSession), ``on_file_written`` is
-called with the file's path; the agent decodes and stages trajectory files
-there.
+``ENOSPC`` (MAVLink FTP has no "no space" code of its own). A session idle
+for ``SESSION_IDLE_S`` is reclaimed (never completed) when a new one is
+needed, so a GCS that died mid-upload cannot block the next one. When a write
+session ends (TerminateSession), ``on_file_written`` is called with the file's
+path; the agent decodes and stages trajectory files there.
 """
 
 from __future__ import annotations

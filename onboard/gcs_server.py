@@ -526,7 +526,8 @@ class GcsServer:
         if "MIS_TAKEOFF_ALT" in self.params:
             spec = self.params.spec("MIS_TAKEOFF_ALT")
             if not spec.minimum <= alt <= spec.maximum:
-                return alt, f"take-off altitude {alt:g} m outside [{spec.minimum:g}, {spec.maximum:g}] m (MIS_TAKEOFF_ALT)"
+                return alt, (f"take-off altitude {alt:g} m outside [{spec.minimum:g}, {spec.maximum:g}] m "
+                             "(MIS_TAKEOFF_ALT)")
         return alt, ""
 
     def _set_mode(self, p: tuple) -> tuple[int, int, str]:

@@ -293,7 +293,7 @@ class PhaseMachine:
         self._pending: dict[str, tuple[float, float, _Staged | None]] = {}
         self._measured: np.ndarray | None = None  # the measured position of the last tick (NED, m)
         self._track: deque[tuple[float, np.ndarray]] = deque(maxlen=6)  # (time, measured position), last ticks
-        self._fence_breached = False  # the geofence action was taken and the vehicle is still outside
+        self._fence_breached = False  # acted on a breach that has not ended (back inside, done braking)
         self._scheduled_takeoff: tuple[float, float] | None = None  # (vehicle time, altitude)
         self._mission_end_s = np.inf
         self._last_ref: ReferenceSample | None = None

@@ -11,7 +11,8 @@ agent stages a file it checks, over the whole of every segment (not only at samp
 * jerk: ``‖p⃛‖ ≤ Ω_max a_max``: the body rate ``‖ḃ_z‖ ≤ ‖p⃛‖/‖f‖`` the planner's certificate bounds by
   ``Ω_max`` means ``‖p⃛‖ ≤ Ω_max ‖f‖``;
 * yaw rate: ``|ψ̇| ≤ Ω_max``;
-* continuity: position, yaw and velocity agree at every segment joint (:data:`JOINT_JUMP_M`, :data:`JOINT_VELOCITY_JUMP_M_S`).
+* continuity: position, yaw and velocity agree at every segment joint (:data:`JOINT_JUMP_M`,
+  :data:`JOINT_VELOCITY_JUMP_M_S`).
 
 The planner certifies thrust, body rate and workspace exactly; here each limit is allowed
 :data:`LIMIT_MARGIN` more, so a certified plan always passes and anything refused is far from what the
@@ -184,12 +185,12 @@ def check_plan(poly: PiecewisePolynomial, limits: PlanLimits) -> PlanCheck:
             "jerk": np.linalg.norm(hull[4][:, :3], axis=1),
             "yaw rate": hull[2][:, 3],
         }
-    half = {"position": WORKSPACE_TOLERANCE_M, "speed": LIMIT_MARGIN * limits.max_speed_m_s,
-            "thrust": LIMIT_MARGIN * limits.max_thrust_accel_m_s2, "jerk": LIMIT_MARGIN * limits.max_jerk_m_s3,
-            "yaw rate": LIMIT_MARGIN * limits.max_yaw_rate_rad_s}
+    allowance = {"position": WORKSPACE_TOLERANCE_M, "speed": LIMIT_MARGIN * limits.max_speed_m_s,
+                 "thrust": LIMIT_MARGIN * limits.max_thrust_accel_m_s2, "jerk": LIMIT_MARGIN * limits.max_jerk_m_s3,
+                 "yaw rate": LIMIT_MARGIN * limits.max_yaw_rate_rad_s}
     need = np.full(durations.shape, float(MIN_SAMPLES_PER_SEGMENT))
     for name, r in rate.items():
-        need = np.maximum(need, _samples_needed(r, durations, half[name]))
+        need = np.maximum(need, _samples_needed(r, durations, allowance[name]))
     # powers of two plus one: few distinct sample sets, and every set contains the segment's ends
     steps = 2.0 ** np.ceil(np.log2(np.clip(need, MIN_SAMPLES_PER_SEGMENT, MAX_SAMPLES_PER_SEGMENT) - 1.0))
     counts = (np.minimum(steps, MAX_SAMPLES_PER_SEGMENT - 1) + 1).astype(int)

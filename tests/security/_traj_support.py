@@ -75,12 +75,6 @@ class SingleAgent:
         start_simulator(self.sup, self.path, self.mission, self.layout, duration_s=duration_s)
         self.pump_until(lambda: self.link.telemetry.time_boot_s > 0.1, 60.0)
 
-    def set_param(self, name: str, value: float) -> None:
-        """Set a parameter and wait one control period: the agent applies parameters at the start of a period."""
-        self.link.set_param(name, value)
-        t = self.link.telemetry.time_boot_s
-        self.pump_until(lambda: self.link.telemetry.time_boot_s > t + 0.05, 30.0)
-
     def pump_until(self, cond: Callable[[], bool], timeout_s: float) -> None:
         """Read the link until ``cond()`` holds; fails on time-out or when a process died."""
         deadline = time.monotonic() + timeout_s

@@ -218,6 +218,7 @@ def test_a_pending_start_keeps_its_file_in_the_phase_machine() -> None:
     np.testing.assert_allclose(m.reference(4.5).position[0], [3.0, 0.0, -4.0], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_the_onboard_limits_accept_the_shipped_plans_and_refuse_the_attacks() -> None:
     """The case study's plan (planned once here) and the tracking benchmark's roulette file pass, each in
     milliseconds; the attack files fail with proven figures far past the limits."""
