@@ -21,8 +21,31 @@ from ffcommon.control_config import ControllerConfig, parse_controller
 from ffcommon.errors import MissionError
 from ffcommon.minkowski import Box, GrownPolytope, Intrusion, configuration_obstacle, point_intrusion
 from ffcommon.observer_config import ObserverConfig, parse_observer
-from ffcommon.tomlreader import TableReader
+from ffcommon.tomlreader import TableReader, shown
+from ffcommon.trajfile import MAX_SEGMENT_DURATION_S
 from ffcommon.wording import box_extent, direction, num, vec
+
+# Ranges of the time fields. Without them a phase of 1e9 s planned and then failed writing its trajectory file, and
+# a waypoint at 1e12 s made the planner allocate by the phase's length.
+MIN_PHASE_DURATION_S: float = 0.1
+"""Shortest formation phase (s): no team re-forms faster; shorter ones only overflow the snap cost (∝ T⁻⁷)."""
+MAX_PHASE_DURATION_S: float = MAX_SEGMENT_DURATION_S
+"""Longest formation phase, and latest mission waypoint (s): one hour, beyond any battery, and the longest segment
+a trajectory file carries (:data:`ffcommon.trajfile.MAX_SEGMENT_DURATION_S`)."""
+MAX_HOLD_TIME_S: float = 3600.0
+"""Longest hover at the target and longest settle after take-off (s)."""
+MAX_SIM_DURATION_S: float = 86400.0
+"""Longest default simulated run (s): a day of simulated time."""
+MAX_SOLVE_TIME_S: float = 3600.0
+"""Longest planner time limit (s)."""
+TAKEOFF_ALTITUDE_RANGE_M: tuple[float, float] = (0.5, 50.0)
+"""Take-off altitude (m): the agent's ``MIS_TAKEOFF_ALT`` parameter takes the same range."""
+CLIMB_TIME_RANGE_S: tuple[float, float] = (0.5, 60.0)
+"""Take-off climb time (s): the agent's ``FF_CLIMB_TIME`` parameter takes the same range."""
+MAX_NAME_BYTES: int = 32
+"""Longest mission name in UTF-8 bytes: the mission-name field of a trajectory file's header."""
+MAX_OBSTACLE_NAME_CHARS: int = 64
+"""Longest obstacle name (printable characters): it appears in the planner's one-line errors."""
 
 
 # --------------------------------------------------------------------------
@@ -568,7 +591,10 @@ def parse_mission(data: dict, path: Path) -> Mission:
     head = root.table_reader("mission")
     name = head.str("name")
     if not name or not all(c.isalnum() or c in "_-" for c in name):
-        raise head.error("name", f"use letters, digits, '_' or '-' only (it becomes a zenoh key), got {name!r}")
+        raise head.error("name", f"use letters, digits, '_' or '-' only (it becomes a zenoh key), got {shown(name)}")
+    if len(name.encode("utf-8")) > MAX_NAME_BYTES:
+        raise head.error("name", f"at most {MAX_NAME_BYTES} bytes in UTF-8 (the trajectory files carry it), "
+                                 f"got {len(name.encode('utf-8'))}: {shown(name)}")
     description = head.str("description", "")
     head.finish()
 
@@ -580,7 +606,7 @@ def parse_mission(data: dict, path: Path) -> Mission:
     names = [o.name for o in obstacles]
     for i, n in enumerate(names):
         if names.index(n) != i:
-            raise MissionError(str(path), f"obstacles[{i}].name", f"duplicate obstacle name {n!r}")
+            raise MissionError(str(path), f"obstacles[{i}].name", f"duplicate obstacle name {shown(n)}")
     takeoff = _parse_takeoff(root.table_reader("takeoff", required=False))
     formation = _parse_formation(root.table_reader("formation_phase")) if root.has("formation_phase") else None
     if not root.has("formation_phase"):
@@ -617,7 +643,7 @@ def _parse_sim(t: TableReader) -> SimSettings:
         raise t.error("physics_rate_hz", f"must be ≥ 1000 Hz for the RK4 integrator, got {physics}")
     out = SimSettings(control_rate_hz=control, physics_rate_hz=physics, seed=t.int("seed", 1, minimum=0),
                       lost_timeout_s=t.float("lost_timeout_s", 2.0, positive=True),
-                      duration_s=t.float("duration_s", 30.0, positive=True))
+                      duration_s=t.float("duration_s", 30.0, positive=True, maximum=MAX_SIM_DURATION_S))
     t.finish()
     return out
 
@@ -656,7 +682,7 @@ def _ip_address(t: TableReader, key: str, default: str) -> str:
     try:
         ipaddress.ip_address(text)
     except ValueError:
-        raise t.error(key, f"{text!r} is not an IP address (write e.g. \"10.0.0.2\")") from None
+        raise t.error(key, f"{shown(text)} is not an IP address (write e.g. \"10.0.0.2\")") from None
     return text
 
 
@@ -717,7 +743,7 @@ def _parse_graph(t: TableReader, team: Team) -> CommunicationGraph:
     edges: list[tuple[int, int]] = []
     for k, e in enumerate(raw):
         if (not isinstance(e, list) or len(e) != 2 or any(isinstance(x, bool) or not isinstance(x, int) for x in e)):
-            raise t.error(f"edges[{k}]", f"expected a pair of vehicle ids, got {e!r}")
+            raise t.error(f"edges[{k}]", f"expected a pair of vehicle ids, got {shown(e)}")
         a, b = e
         for x in (a, b):
             if x not in ids:
@@ -755,6 +781,8 @@ def _parse_graph(t: TableReader, team: Team) -> CommunicationGraph:
 
 def _parse_obstacle(t: TableReader) -> Obstacle:
     name = t.str("name")
+    if not name or len(name) > MAX_OBSTACLE_NAME_CHARS or not name.isprintable():
+        raise t.error("name", f"1..{MAX_OBSTACLE_NAME_CHARS} printable characters, got {shown(name)}")
     if t.has("box_min_m") or t.has("box_max_m"):
         lo = t.vector("box_min_m", 3)
         hi = t.vector("box_max_m", 3)
@@ -792,15 +820,18 @@ def _parse_obstacle(t: TableReader) -> Obstacle:
 
 
 def _parse_takeoff(t: TableReader) -> Takeoff:
-    out = Takeoff(altitude_m=t.float("altitude_m", 4.0, positive=True),
-                  climb_time_s=t.float("climb_time_s", 4.0, positive=True),
-                  settle_time_s=t.float("settle_time_s", 2.0, minimum=0.0))
+    alt_lo, alt_hi = TAKEOFF_ALTITUDE_RANGE_M
+    climb_lo, climb_hi = CLIMB_TIME_RANGE_S
+    out = Takeoff(altitude_m=t.float("altitude_m", 4.0, minimum=alt_lo, maximum=alt_hi),
+                  climb_time_s=t.float("climb_time_s", 4.0, minimum=climb_lo, maximum=climb_hi),
+                  settle_time_s=t.float("settle_time_s", 2.0, minimum=0.0, maximum=MAX_HOLD_TIME_S))
     t.finish()
     return out
 
 
 def _parse_formation(t: TableReader) -> FormationPhase:
-    out = FormationPhase(duration_s=t.float("duration_s", positive=True),
+    duration = t.float("duration_s", minimum=MIN_PHASE_DURATION_S, maximum=MAX_PHASE_DURATION_S)
+    out = FormationPhase(duration_s=duration,
                          leader_position_m=t.vector("leader_position_m", 3),
                          leader_yaw_rad=t.float("leader_yaw_rad", 0.0, minimum=-np.pi, maximum=np.pi),
                          intervals=t.int("intervals", 1, minimum=1, maximum=50))
@@ -811,7 +842,8 @@ def _parse_formation(t: TableReader) -> FormationPhase:
 def _parse_mission_phase(t: TableReader) -> MissionPhase:
     wps: list[Waypoint] = []
     for wt in t.array_of_tables("waypoint"):
-        wps.append(Waypoint(time_s=wt.float("time_s", minimum=0.0), position_m=wt.vector("position_m", 3),
+        wps.append(Waypoint(time_s=wt.float("time_s", minimum=0.0, maximum=MAX_PHASE_DURATION_S),
+                            position_m=wt.vector("position_m", 3),
                             yaw_rad=wt.float("yaw_rad", 0.0, minimum=-np.pi, maximum=np.pi)))
         wt.finish()
     if len(wps) < 2:
@@ -826,7 +858,8 @@ def _parse_mission_phase(t: TableReader) -> MissionPhase:
     tt.finish()
     if not target.contains(wps[-1].position_m):
         raise t.error("target.center_m", "the last waypoint is not inside the target area")
-    out = MissionPhase(waypoints=tuple(wps), target=target, hover_time_s=t.float("hover_time_s", 3.0, minimum=0.0))
+    hover = t.float("hover_time_s", 3.0, minimum=0.0, maximum=MAX_HOLD_TIME_S)
+    out = MissionPhase(waypoints=tuple(wps), target=target, hover_time_s=hover)
     t.finish()
     return out
 
@@ -847,7 +880,7 @@ def _parse_planner(t: TableReader) -> PlannerSettings:
         leader_weight=t.float("leader_weight", 3.0, positive=True),
         mode=t.str("mode", "fast", choices=("fast", "exact")),
         solver=t.str("solver", "SCIP"),
-        time_limit_s=t.float("time_limit_s", 60.0, positive=True),
+        time_limit_s=t.float("time_limit_s", 60.0, positive=True, maximum=MAX_SOLVE_TIME_S),
         mission_intervals=t.int("mission_intervals", 0, minimum=0, maximum=100),
         workspace_min_m=lo,
         workspace_max_m=hi,
@@ -891,7 +924,7 @@ def _parse_reference(t: TableReader) -> Reference:
     out = Reference(kind=t.str("kind", choices=("roulette",)),
                     radii_m=t.vector("radii_m", 6), rates_rad_s=t.vector("rates_rad_s", 3),
                     center_m=t.vector("center_m", 3), yaw_rad=t.float("yaw_rad", 0.0),
-                    duration_s=t.float("duration_s", positive=True))
+                    duration_s=t.float("duration_s", positive=True, maximum=MAX_SIM_DURATION_S))
     t.finish()
     return out
 

@@ -15,6 +15,18 @@ import numpy as np
 from ffcommon.errors import MissionError
 
 _MISSING = object()
+SHOWN_CHARS = 60
+"""Longest value or key written into an error message: a mission's 100 kB string stays a short line."""
+
+
+def shown(value: Any) -> str:
+    """``repr(value)`` cut to :data:`SHOWN_CHARS` characters for an error message (non-printables escaped)."""
+    text = repr(value)
+    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}… ({len(text)} characters)"
+
+
+def _key_shown(key: str) -> str:
+    return key if len(key) <= SHOWN_CHARS and key.isprintable() else shown(key)
 
 
 class TableReader:
@@ -38,7 +50,8 @@ class TableReader:
 
     # -- helpers -----------------------------------------------------------
     def field(self, key: str) -> str:
-        """Dotted path of ``key`` in this table."""
+        """Dotted path of ``key`` in this table (an overlong or unprintable key quoted and cut)."""
+        key = _key_shown(key)
         return f"{self.where}.{key}" if self.where else key
 
     def error(self, key: str, problem: str) -> MissionError:
@@ -63,7 +76,7 @@ class TableReader:
         """A finite number, optionally bounded."""
         v = self._get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.error(key, f"expected a number, got {type(v).__name__} {v!r}")
+            raise self.error(key, f"expected a number, got {type(v).__name__} {shown(v)}")
         v = float(v)
         if not math.isfinite(v):
             raise self.error(key, f"must be finite, got {v}")
@@ -75,7 +88,7 @@ class TableReader:
         """An integer, optionally bounded."""
         v = self._get(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(key, f"expected an integer, got {type(v).__name__} {v!r}")
+            raise self.error(key, f"expected an integer, got {type(v).__name__} {shown(v)}")
         self._check_bounds(key, v, minimum, maximum, False)
         return int(v)
 
@@ -83,16 +96,16 @@ class TableReader:
         """A boolean."""
         v = self._get(key, default)
         if not isinstance(v, bool):
-            raise self.error(key, f"expected true or false, got {v!r}")
+            raise self.error(key, f"expected true or false, got {shown(v)}")
         return v
 
     def str(self, key: str, default: Any = _MISSING, *, choices: tuple[str, ...] | None = None) -> str:
         """A string, optionally one of ``choices``."""
         v = self._get(key, default)
         if not isinstance(v, str):
-            raise self.error(key, f"expected a string, got {type(v).__name__} {v!r}")
+            raise self.error(key, f"expected a string, got {type(v).__name__} {shown(v)}")
         if choices is not None and v not in choices:
-            raise self.error(key, f"must be one of {', '.join(repr(c) for c in choices)}, got {v!r}")
+            raise self.error(key, f"must be one of {', '.join(repr(c) for c in choices)}, got {shown(v)}")
         return v
 
     def _check_bounds(self, key: str, v: float, minimum: float | None, maximum: float | None,
@@ -115,16 +128,16 @@ class TableReader:
                   positive: bool = False) -> np.ndarray:
         """Validate an already-fetched value as a numeric vector."""
         if not isinstance(v, (list, tuple)) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
-            raise self.error(key, f"expected a list of numbers, got {v!r}")
+            raise self.error(key, f"expected a list of numbers, got {shown(v)}")
         if length is not None and len(v) != length:
             raise self.error(key, f"expected {length} numbers, got {len(v)}")
         arr = np.array(v, dtype=float)
         if not np.all(np.isfinite(arr)):
             raise self.error(key, "all numbers must be finite")
         if positive and np.any(arr <= 0):
-            raise self.error(key, f"all numbers must be > 0, got {list(v)}")
+            raise self.error(key, f"all numbers must be > 0, got {shown(list(v))}")
         if minimum is not None and np.any(arr < minimum):
-            raise self.error(key, f"all numbers must be ≥ {minimum}, got {list(v)}")
+            raise self.error(key, f"all numbers must be ≥ {minimum}, got {shown(list(v))}")
         arr.setflags(write=False)
         return arr
 
@@ -141,14 +154,20 @@ class TableReader:
     # -- tables ------------------------------------------------------------
     def table_reader(self, key: str, required: bool = True) -> "TableReader":
         """The sub-table ``key`` (an empty one if optional and absent)."""
-        v = self._get(key, _MISSING if required else {})
+        if required and key not in self.table:
+            self._used.add(key)
+            raise self.error(key, "missing required table")
+        v = self._get(key, {})
         if not isinstance(v, dict):
             raise self.error(key, f"expected a table, got {type(v).__name__}")
         return TableReader(self.path, self.field(key), v)
 
     def array_of_tables(self, key: str, required: bool = True) -> Iterator["TableReader"]:
         """Each table of the array ``[[key]]``."""
-        v = self._get(key, _MISSING if required else [])
+        if required and key not in self.table:
+            self._used.add(key)
+            raise self.error(key, "missing required array of tables")
+        v = self._get(key, [])
         if not isinstance(v, list) or any(not isinstance(t, dict) for t in v):
             raise self.error(key, "expected an array of tables ([[...]])")
         if required and not v:

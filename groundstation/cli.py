@@ -93,10 +93,20 @@ def main() -> None:
 # plan
 # --------------------------------------------------------------------------------------------
 def plan_mission(mission: Mission, phase: str, mode: str | None, say=_say):
-    """Plan the phases of ``mission``; returns (PlanFiles, summary dict). Raises PlannerError."""
+    """Plan the phases of ``mission``; returns (PlanFiles, summary dict).
+
+    Raises PlannerError, MissionError when the mission lacks the table of a phase it is asked to plan, and
+    TrajectoryFileError when a plan does not fit a trajectory file."""
     from groundstation.planfiles import PlanFiles, encode_plan
     from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner
 
+    from ffcommon.errors import MissionError
+
+    for needed, table, present in (("formation", "formation_phase", mission.formation is not None),
+                                   ("mission", "mission_phase", mission.mission_phase is not None)):
+        if phase in (needed, "all") and not present:
+            raise MissionError(str(mission.path), table, f"missing table: --phase {phase} plans the {needed} "
+                                                         f"phase from it")
     summary: dict = {"mission": mission.name}
     formation: dict[int, bytes] = {}
     mission_files: dict[int, bytes] = {}
@@ -133,12 +143,11 @@ def plan_mission(mission: Mission, phase: str, mode: str | None, say=_say):
 def plan(mission_path: str, phase: str, mode: str | None, out_dir: str) -> None:
     """Plan, certify and write one trajectory file per vehicle per phase."""
     from groundstation.planfiles import write_plan
-    from groundstation.planner.errors import PlannerError
 
     mission = _load(mission_path)
     try:
         files = plan_mission(mission, phase, mode)
-    except PlannerError as exc:
+    except FormflightError as exc:  # planner errors, a missing phase table, a plan no trajectory file holds
         _fail(str(exc), EXIT_BAD_INPUT)
     written = write_plan(Path(out_dir), files)
     _say(f"wrote {len(written)} files to {out_dir}")
@@ -261,7 +270,6 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     from groundstation.errors import GroundStationError
     from groundstation.metrics import compute_metrics
     from groundstation.planfiles import write_plan
-    from groundstation.planner.errors import PlannerError
     from groundstation.sitl import SitlLayout, ensure_keys
 
     mission = _load(mission_path)
@@ -281,7 +289,7 @@ def run(mission_path: str, run_dir: str | None, realtime: bool, mode: str | None
     else:
         try:
             files = plan_mission(mission, "all", mode)
-        except PlannerError as exc:
+        except FormflightError as exc:
             _fail(str(exc), EXIT_BAD_INPUT)
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(mission_path, out / "mission.toml")

@@ -45,6 +45,24 @@ ACTIVE_MARGIN_M = 1.0
 """A disjunction enters a QP when its chosen half-space is within this distance (m) of the last solution."""
 SAMPLES_PER_PIECE = 9
 """Guide samples per piece when reading faces off a guide."""
+GUIDE_RATE_HZ = 50.0
+"""Rate of the time grid that reference tracks and guides are sampled on (Hz), while the cap below allows."""
+GUIDE_MIN_SAMPLES = 200
+"""Fewest intervals of that time grid."""
+GUIDE_SAMPLES_PER_READ = 16
+"""Most intervals of that time grid per instant read off it (:data:`SAMPLES_PER_PIECE` per collision piece)."""
+
+
+def guide_samples(problem: PlanningProblem) -> int:
+    """Intervals of the time grid the reference tracks and guides are sampled on.
+
+    :data:`GUIDE_RATE_HZ` over the phase, at least :data:`GUIDE_MIN_SAMPLES`. The grid is only read at
+    :data:`SAMPLES_PER_PIECE` instants per collision piece (by linear interpolation) and at a pair's closest
+    approach, so more than :data:`GUIDE_SAMPLES_PER_READ` intervals per instant read add nothing: memory grows
+    with the pieces, not with the phase's length (a phase of 2·10⁶ s took 3.2 GB).
+    """
+    reads = problem.n_segments * problem.pieces_per_segment * SAMPLES_PER_PIECE
+    return max(GUIDE_MIN_SAMPLES, int(min(problem.duration_s * GUIDE_RATE_HZ, GUIDE_SAMPLES_PER_READ * reads)))
 
 
 @dataclass(frozen=True)
@@ -350,7 +368,7 @@ def solve_fast(problem: PlanningProblem, time_limit_s: float = 10.0, search_budg
         return SolveResult(ref.x, ref.cost, lower, n_bin, "optimal", "Clarabel",
                            "unconstrained optimum satisfies every disjunction")
 
-    times = np.linspace(0.0, problem.duration_s, max(200, int(problem.duration_s * 50)) + 1)
+    times = np.linspace(0.0, problem.duration_s, guide_samples(problem) + 1)
     ref_tracks = {v: positions_at(problem, ref.x, v, times) for v in range(problem.n_vehicles)}
     tracks = dict(ref_tracks)
     obstacle_conflict = {ctx.groups[g].vehicle for g in np.nonzero(conflict)[0] if ctx.groups[g].kind == "obstacle"}
