@@ -321,6 +321,18 @@ class Agent:
         self.failsafe = fs
         self.phases.failsafe = fs
         self.phases.climb_time_s = p.get("FF_CLIMB_TIME")
+        # gains between two periods: the control law keeps no state that depends on them, and retune carries
+        # the filters' state across a new cut-off, so the command does not step
+        from onboard.params import indi_gains, indi_parameter_names
+
+        controller = self.controller
+        if isinstance(controller, IndiController):
+            if "IND_FILT_HZ" in p:
+                controller.retune(indi_gains(p, controller.gains))
+        else:  # the table offers INDI's gains, but this agent flies the SMC: refuse them rather than drop them
+            for name in indi_parameter_names():
+                if name in p:
+                    p.make_read_only(name)
 
     def _neighbours(self) -> dict[int, ReferenceSample]:
         """The neighbours' samples of the previous control step (lockstep-deterministic).

@@ -50,8 +50,8 @@ from ffcommon.reference import ReferenceSample
 # THRUST_HEADROOM and MIN_THRUST_FRACTION are re-exported: they are part of this module's documented interface
 from onboard.controller_base import (MIN_THRUST_FRACTION, N_VEHICLE_PARAMS, OUT_DIAG, P_SPAN,  # noqa: F401
                                      THRUST_HEADROOM, TrackingControllerBase, _quat_to_rot, vehicle_scalars)
-from onboard.errors import ControllerNotResetError
-from onboard.filters import filter_step
+from onboard.errors import ControllerInputError, ControllerNotResetError
+from onboard.filters import butterworth_coefficients, filter_step
 from onboard.flatness import (_cross, _dot, _mm3, _mv3, _mv3t, _norm, accelerations_from_snap, attitude_from_thrust_yaw,
                               rates_from_jerk)
 
@@ -521,6 +521,21 @@ def _indi_kernel(acc_frd: np.ndarray, gyro: np.ndarray, pos: np.ndarray, vel: np
         out[4 + i] = min(max((out_w[i] - wmin) / span, 0.0), 1.0)
 
 
+def carried_filter_state(fcoef: np.ndarray, u: np.ndarray, y: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """The direct-form-II state ``(w[k], w[k−1])`` (shape (2, n)) of the filters with coefficients ``fcoef``
+    ((3, 3): a, b, c rows) whose last period took input ``u`` and gave output ``y`` and derivative ``dy``.
+
+    A second-order filter's state is its output and derivative; the direct-form-II numbers that hold it depend
+    on the coefficients. Solving ``w[k] + a1 w[k−1] + a2 w[k−2] = u``, ``b·w = y``, ``c·w = dy`` for the new
+    coefficients keeps that state across a change of cut-off: the filtered signals go on from where they
+    were, with no step (keeping the old numbers would scale them by the ratio of the DC gains' denominators).
+    """
+    a, b, c = fcoef
+    m = np.array([[1.0, a[1], a[2]], b, c])
+    w = np.linalg.solve(m, np.stack((u, y, dy)))
+    return w[0:2]
+
+
 class IndiController(TrackingControllerBase):
     """The INDI + flatness tracking controller of [14] (see the module docstring).
 
@@ -551,6 +566,38 @@ class IndiController(TrackingControllerBase):
                                                        1.0 if gains.feedforward else 0.0])
 
     # ------------------------------------------------------------------
+    def retune(self, gains: IndiGains) -> None:
+        """Fly ``gains`` from the next :meth:`update` on; call between two periods.
+
+        The gains take effect at once (the control law has no state of its own that depends on them); a new
+        filter cut-off gets new coefficients and keeps the filters' state (:func:`carried_filter_state`), so
+        the filtered acceleration, thrust, rates and rotor speeds, and with them the command, do not step.
+
+        Raises
+        ------
+        ControllerInputError
+            For a gain vector of the wrong shape or a cut-off not below the Nyquist frequency.
+        """
+        rows = [np.asarray(k, dtype=float) for k in (gains.k_x, gains.k_v, gains.k_a, gains.k_xi, gains.k_omega)]
+        for name, row in zip(("k_x", "k_v", "k_a", "k_xi", "k_omega"), rows):
+            if row.shape != (3,) or not np.all(np.isfinite(row)):
+                raise ControllerInputError(f"gains.{name}", f"expected 3 finite numbers, got {row!r}")
+        if gains.filter_cutoff_hz != self.gains.filter_cutoff_hz:
+            try:
+                co = butterworth_coefficients(gains.filter_cutoff_hz, self.control_rate_hz)
+            except ValueError as exc:
+                raise ControllerInputError("gains.filter_cutoff_hz", str(exc)) from None
+            fcoef = np.stack((co.a, co.b, co.c))
+            if self._is_reset:
+                self._fstate[:] = carried_filter_state(fcoef, self._u, self._fy, self._fdy)
+            self._fcoef[:] = fcoef
+        for i, row in enumerate(rows):
+            self._vec[i] = row
+        self._par[_P_MOTOR_GAIN] = float(gains.motor_speed_gain)
+        self._par[_P_MAX_FB] = float(gains.max_feedback_acceleration_m_s2)
+        self._par[_P_FEEDFORWARD] = 1.0 if gains.feedforward else 0.0
+        self.gains = gains
+
     def reset(self, measurement: Measurement) -> None:
         """Initialise the filters at rest on ``measurement`` (call before the first :meth:`update`)."""
         rot, a, gyro, rotor = self._reset_inputs(measurement)
@@ -559,6 +606,7 @@ class IndiController(TrackingControllerBase):
         u[3:6] = -(self.vehicle.thrust_coefficient * float(rotor @ rotor) / self.vehicle.mass_kg) * rot[:, 2]
         u[6:9] = gyro
         u[9:13] = rotor
+        self._u[:] = u  # the last input, as after an update: retune() carries the filter state from it
         self._finish_reset(u, rotor)
 
     def update(self, measurement: Measurement, reference: ReferenceSample) -> np.ndarray:
