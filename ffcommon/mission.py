@@ -36,6 +36,8 @@ MAX_HOLD_TIME_S: float = 3600.0
 """Longest hover at the target and longest settle after take-off (s)."""
 MAX_SIM_DURATION_S: float = 86400.0
 """Longest default simulated run (s): a day of simulated time."""
+MIN_CONTROL_RATE_HZ: float = 10.0
+"""Slowest control loop (Hz); no quadrotor flies on less."""
 MAX_SOLVE_TIME_S: float = 3600.0
 """Longest planner time limit (s)."""
 TAKEOFF_ALTITUDE_RANGE_M: tuple[float, float] = (0.5, 50.0)
@@ -634,7 +636,7 @@ def parse_mission(data: dict, path: Path) -> Mission:
 
 
 def _parse_sim(t: TableReader) -> SimSettings:
-    control = t.float("control_rate_hz", 250.0, positive=True, maximum=10000.0)
+    control = t.float("control_rate_hz", 250.0, minimum=MIN_CONTROL_RATE_HZ, maximum=10000.0)
     physics = t.float("physics_rate_hz", 1000.0, positive=True, maximum=100000.0)
     ratio = physics / control
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:

@@ -15,6 +15,12 @@ import numpy as np
 from ffcommon.errors import MissionError
 
 _MISSING = object()
+MAX_MAGNITUDE = 1.0e9
+"""Largest magnitude of any number in a mission (a sanity bound below every field's own): products and squares
+of mission numbers then stay far from float overflow (a rotor speed of 1e308 overflowed on load)."""
+MIN_POSITIVE = 1.0e-12
+"""Smallest value of a field that must be positive: a quotient by it stays finite (the smallest torque
+coefficient in use is about 1e-7)."""
 SHOWN_CHARS = 60
 """Longest value or key written into an error message: a mission's 100 kB string stays a short line."""
 
@@ -77,10 +83,14 @@ class TableReader:
         v = self._get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise self.error(key, f"expected a number, got {type(v).__name__} {shown(v)}")
+        if isinstance(v, int) and abs(v) > MAX_MAGNITUDE:
+            raise self.error(key, f"magnitude must be ≤ {MAX_MAGNITUDE:g} (the bound on any mission number), "
+                                  f"got {shown(v)}")
         v = float(v)
         if not math.isfinite(v):
             raise self.error(key, f"must be finite, got {v}")
         self._check_bounds(key, v, minimum, maximum, positive)
+        self._check_sane(key, np.array([v]), positive)
         return v
 
     def int(self, key: str, default: Any = _MISSING, *, minimum: int | None = None,
@@ -108,6 +118,15 @@ class TableReader:
             raise self.error(key, f"must be one of {', '.join(repr(c) for c in choices)}, got {shown(v)}")
         return v
 
+    def _check_sane(self, key: str, values: np.ndarray, positive: bool) -> None:
+        """Every number within :data:`MAX_MAGNITUDE`, and positive ones at least :data:`MIN_POSITIVE`."""
+        if np.any(np.abs(values) > MAX_MAGNITUDE):
+            raise self.error(key, f"magnitude must be ≤ {MAX_MAGNITUDE:g} (the bound on any mission number), "
+                                  f"got {shown(values.tolist() if values.size > 1 else float(values[0]))}")
+        if positive and np.any(values < MIN_POSITIVE):
+            raise self.error(key, f"must be ≥ {MIN_POSITIVE:g} (the bound on a positive mission number), "
+                                  f"got {shown(values.tolist() if values.size > 1 else float(values[0]))}")
+
     def _check_bounds(self, key: str, v: float, minimum: float | None, maximum: float | None,
                       positive: bool) -> None:
         if positive and not v > 0:
@@ -131,6 +150,9 @@ class TableReader:
             raise self.error(key, f"expected a list of numbers, got {shown(v)}")
         if length is not None and len(v) != length:
             raise self.error(key, f"expected {length} numbers, got {len(v)}")
+        if any(isinstance(x, int) and abs(x) > MAX_MAGNITUDE for x in v):
+            raise self.error(key, f"magnitude must be ≤ {MAX_MAGNITUDE:g} (the bound on any mission number), "
+                                  f"got {shown(list(v))}")
         arr = np.array(v, dtype=float)
         if not np.all(np.isfinite(arr)):
             raise self.error(key, "all numbers must be finite")
@@ -138,6 +160,7 @@ class TableReader:
             raise self.error(key, f"all numbers must be > 0, got {shown(list(v))}")
         if minimum is not None and np.any(arr < minimum):
             raise self.error(key, f"all numbers must be ≥ {minimum}, got {shown(list(v))}")
+        self._check_sane(key, arr, positive)
         arr.setflags(write=False)
         return arr
 

@@ -128,7 +128,7 @@ def _get(doc: Any, path: tuple) -> Any:
 
 def _nasty_number(rng: random.Random, v: float | int) -> Any:
     pool: list[Any] = [0, -0.0, -1, 1e9, 1e12, 1e308, -1e308, 5e-324, 1e-12, math.nan, math.inf, -math.inf,
-                       2 ** 31, 2 ** 63 - 1, -(2 ** 63), 7]
+                       2 ** 31, 2 ** 63 - 1, -(2 ** 63), 10 ** 400, 7]
     if isinstance(v, (int, float)) and not isinstance(v, bool):
         pool += [v * 1e6, -v, v * 1e-9, v + 1, v * 2, type(v)(0)]
     return rng.choice(pool)
