@@ -10,10 +10,10 @@ import numpy as np
 
 from groundstation.planner.certificate import Certificate, certify
 from groundstation.planner.errors import (CertificateFailedError, NoFeasibleChoiceError, NoPassageError,
-                                          PlanInfeasibleError, PlannerError, ThrustLimitError)
+                                          PlanInfeasibleError, PlannerError, ProblemTooLargeError, ThrustLimitError)
 from groundstation.planner.exact import solve_exact
 from groundstation.planner.fast import SolveResult, solve_fast
-from groundstation.planner.model import PlanningProblem, solve_yaw
+from groundstation.planner.model import AXES, PlanningProblem, collision_groups, solve_yaw
 from groundstation.planner.plan import Plan, trajectories_from_solution
 from ffcommon.wording import num
 
@@ -21,6 +21,22 @@ DYNAMIC_KINDS = ("thrust_max", "thrust_min", "tilt", "body_rate")
 """Certificate failures that no choice of faces can repair: the phase time is too short."""
 REPAIR_ROUNDS = 2
 """Times a collision failure is repaired by doubling the constrained pieces before the plan is refused."""
+MAX_DISJUNCTION_NONZEROS = 25_000_000
+"""Most coefficients the disjunction rows of one phase may have: building them takes about 55 bytes each
+(a 10-vehicle formation phase of 7 intervals: 17 million, 0.94 GB), so this keeps a plan under about 1.4 GB.
+The shipped missions need at most 15 million (the 25-vehicle formation)."""
+
+
+def disjunction_nonzeros(problem: PlanningProblem) -> int:
+    """Coefficients of every option row of every disjunction of ``problem`` (what the planner builds)."""
+    n1 = problem.n_coeffs
+    return sum(len(g.offsets) * n1 * n1 * AXES * (2 if g.other >= 0 else 1) for g in collision_groups(problem))
+
+
+def _check_size(problem: PlanningProblem) -> None:
+    nonzeros = disjunction_nonzeros(problem)
+    if nonzeros > MAX_DISJUNCTION_NONZEROS:
+        raise ProblemTooLargeError(problem.phase, nonzeros, MAX_DISJUNCTION_NONZEROS)
 
 
 def _solve(problem: PlanningProblem, mode: str, solver: str, time_limit_s: float) -> SolveResult:
@@ -81,6 +97,7 @@ def solve_problem(build: Callable[[], PlanningProblem], mode: str, solver: str, 
     build_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     for attempt in range(REPAIR_ROUNDS + 1):
+        _check_size(problem)
         result = _solve(problem, mode, solver, time_limit_s)
         yaws, yaw_cost = [], 0.0
         for task in problem.tasks:

@@ -161,6 +161,31 @@ class SolverUnavailableError(PlannerError):
                          "set planner.solver to one of the installed ones")
 
 
+class ProblemTooLargeError(PlannerError):
+    """The phase's disjunction rows would take more memory than the planner allows itself.
+
+    Attributes
+    ----------
+    phase
+        ``"formation"`` or ``"mission"``.
+    nonzeros
+        Coefficients of the phase's disjunction rows.
+    limit
+        The most allowed.
+    """
+
+    reason = "too_large"
+
+    def __init__(self, phase: str, nonzeros: int, limit: int) -> None:
+        self.phase = phase
+        self.nonzeros = nonzeros
+        self.limit = limit
+        super().__init__(f"the {phase} phase's collision constraints have {nonzeros / 1e6:.1f} million coefficients, "
+                         f"more than the planner's {limit / 1e6:.0f} million (about 1.4 GB)",
+                         "use fewer formation_phase.intervals or planner.mission_intervals, fewer "
+                         "planner.samples_per_interval, or fewer vehicles or obstacles")
+
+
 class SolverFailedError(PlannerError):
     """The solver stopped with a status that gives no plan (numerical trouble, infeasible)."""
 

@@ -46,8 +46,10 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
     ('name = "wall_west"', f'name = "{"w" * 100_000}"', "obstacles[0].name: 1..64 printable characters, got 'www"),
     ("mass_kg = 0.74", 'mass_kg = "' + "9" * 100_000 + '"', "vehicle.mass_kg: expected a number, got str '999"),
     ("[mission]", "[mission_]", "mission: missing required table"),
+    ("rotor_speed_max_rad_s = 825.0", "rotor_speed_max_rad_s = 1e308", "magnitude must be ≤ 1e+09"),
+    ("intervals = 1", "intervals = 50", "the formation phase's collision constraints have 45.9 million coefficients, more than the planner's 25 million"),
 ], ids=["formation_1e9_s", "waypoint_1e12_s", "long_mission_name", "long_obstacle_name",
-        "long_string_for_number", "mission_table_missing"])
+        "long_string_for_number", "mission_table_missing", "rotor_speed_1e308", "formation_50_intervals"])
 def test_known_bad_fields_give_one_short_error_line(tmp_path: Path, old: str, new: str, expected: str) -> None:
     path = _variant(tmp_path, old, new)
     result = CliRunner().invoke(main, ["plan", str(path), "--out", str(tmp_path / "plan")])
