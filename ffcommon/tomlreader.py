@@ -15,6 +15,24 @@ import numpy as np
 from ffcommon.errors import MissionError
 
 _MISSING = object()
+MAX_MAGNITUDE = 1.0e9
+"""Largest magnitude of any number in a mission (a sanity bound below every field's own): products and squares
+of mission numbers then stay far from float overflow (a rotor speed of 1e308 overflowed on load)."""
+MIN_POSITIVE = 1.0e-12
+"""Smallest value of a field that must be positive: a quotient by it stays finite (the smallest torque
+coefficient in use is about 1e-7)."""
+SHOWN_CHARS = 60
+"""Longest value or key written into an error message: a mission's 100 kB string stays a short line."""
+
+
+def shown(value: Any) -> str:
+    """``repr(value)`` cut to :data:`SHOWN_CHARS` characters for an error message (non-printables escaped)."""
+    text = repr(value)
+    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}… ({len(text)} characters)"
+
+
+def _key_shown(key: str) -> str:
+    return key if len(key) <= SHOWN_CHARS and key.isprintable() else shown(key)
 
 
 class TableReader:
@@ -38,7 +56,8 @@ class TableReader:
 
     # -- helpers -----------------------------------------------------------
     def field(self, key: str) -> str:
-        """Dotted path of ``key`` in this table."""
+        """Dotted path of ``key`` in this table (an overlong or unprintable key quoted and cut)."""
+        key = _key_shown(key)
         return f"{self.where}.{key}" if self.where else key
 
     def error(self, key: str, problem: str) -> MissionError:
@@ -63,11 +82,15 @@ class TableReader:
         """A finite number, optionally bounded."""
         v = self._get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.error(key, f"expected a number, got {type(v).__name__} {v!r}")
+            raise self.error(key, f"expected a number, got {type(v).__name__} {shown(v)}")
+        if isinstance(v, int) and abs(v) > MAX_MAGNITUDE:
+            raise self.error(key, f"magnitude must be ≤ {MAX_MAGNITUDE:g} (the bound on any mission number), "
+                                  f"got {shown(v)}")
         v = float(v)
         if not math.isfinite(v):
             raise self.error(key, f"must be finite, got {v}")
         self._check_bounds(key, v, minimum, maximum, positive)
+        self._check_sane(key, np.array([v]), positive)
         return v
 
     def int(self, key: str, default: Any = _MISSING, *, minimum: int | None = None,
@@ -75,7 +98,7 @@ class TableReader:
         """An integer, optionally bounded."""
         v = self._get(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(key, f"expected an integer, got {type(v).__name__} {v!r}")
+            raise self.error(key, f"expected an integer, got {type(v).__name__} {shown(v)}")
         self._check_bounds(key, v, minimum, maximum, False)
         return int(v)
 
@@ -83,17 +106,26 @@ class TableReader:
         """A boolean."""
         v = self._get(key, default)
         if not isinstance(v, bool):
-            raise self.error(key, f"expected true or false, got {v!r}")
+            raise self.error(key, f"expected true or false, got {shown(v)}")
         return v
 
     def str(self, key: str, default: Any = _MISSING, *, choices: tuple[str, ...] | None = None) -> str:
         """A string, optionally one of ``choices``."""
         v = self._get(key, default)
         if not isinstance(v, str):
-            raise self.error(key, f"expected a string, got {type(v).__name__} {v!r}")
+            raise self.error(key, f"expected a string, got {type(v).__name__} {shown(v)}")
         if choices is not None and v not in choices:
-            raise self.error(key, f"must be one of {', '.join(repr(c) for c in choices)}, got {v!r}")
+            raise self.error(key, f"must be one of {', '.join(repr(c) for c in choices)}, got {shown(v)}")
         return v
+
+    def _check_sane(self, key: str, values: np.ndarray, positive: bool) -> None:
+        """Every number within :data:`MAX_MAGNITUDE`, and positive ones at least :data:`MIN_POSITIVE`."""
+        if np.any(np.abs(values) > MAX_MAGNITUDE):
+            raise self.error(key, f"magnitude must be ≤ {MAX_MAGNITUDE:g} (the bound on any mission number), "
+                                  f"got {shown(values.tolist() if values.size > 1 else float(values[0]))}")
+        if positive and np.any(values < MIN_POSITIVE):
+            raise self.error(key, f"must be ≥ {MIN_POSITIVE:g} (the bound on a positive mission number), "
+                                  f"got {shown(values.tolist() if values.size > 1 else float(values[0]))}")
 
     def _check_bounds(self, key: str, v: float, minimum: float | None, maximum: float | None,
                       positive: bool) -> None:
@@ -115,16 +147,20 @@ class TableReader:
                   positive: bool = False) -> np.ndarray:
         """Validate an already-fetched value as a numeric vector."""
         if not isinstance(v, (list, tuple)) or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
-            raise self.error(key, f"expected a list of numbers, got {v!r}")
+            raise self.error(key, f"expected a list of numbers, got {shown(v)}")
         if length is not None and len(v) != length:
             raise self.error(key, f"expected {length} numbers, got {len(v)}")
+        if any(isinstance(x, int) and abs(x) > MAX_MAGNITUDE for x in v):
+            raise self.error(key, f"magnitude must be ≤ {MAX_MAGNITUDE:g} (the bound on any mission number), "
+                                  f"got {shown(list(v))}")
         arr = np.array(v, dtype=float)
         if not np.all(np.isfinite(arr)):
             raise self.error(key, "all numbers must be finite")
         if positive and np.any(arr <= 0):
-            raise self.error(key, f"all numbers must be > 0, got {list(v)}")
+            raise self.error(key, f"all numbers must be > 0, got {shown(list(v))}")
         if minimum is not None and np.any(arr < minimum):
-            raise self.error(key, f"all numbers must be ≥ {minimum}, got {list(v)}")
+            raise self.error(key, f"all numbers must be ≥ {minimum}, got {shown(list(v))}")
+        self._check_sane(key, arr, positive)
         arr.setflags(write=False)
         return arr
 
@@ -141,14 +177,20 @@ class TableReader:
     # -- tables ------------------------------------------------------------
     def table_reader(self, key: str, required: bool = True) -> "TableReader":
         """The sub-table ``key`` (an empty one if optional and absent)."""
-        v = self._get(key, _MISSING if required else {})
+        if required and key not in self.table:
+            self._used.add(key)
+            raise self.error(key, "missing required table")
+        v = self._get(key, {})
         if not isinstance(v, dict):
             raise self.error(key, f"expected a table, got {type(v).__name__}")
         return TableReader(self.path, self.field(key), v)
 
     def array_of_tables(self, key: str, required: bool = True) -> Iterator["TableReader"]:
         """Each table of the array ``[[key]]``."""
-        v = self._get(key, _MISSING if required else [])
+        if required and key not in self.table:
+            self._used.add(key)
+            raise self.error(key, "missing required array of tables")
+        v = self._get(key, [])
         if not isinstance(v, list) or any(not isinstance(t, dict) for t in v):
             raise self.error(key, "expected an array of tables ([[...]])")
         if required and not v:
