@@ -129,7 +129,7 @@ class Agent:
         self.core: FlightCore | None = None
         """The per-period flight logic (observer, phases, controller, log), shared with in-process harnesses;
         built by :meth:`prepare`."""
-        self.params = standard_parameters(mission, vehicle_id, self.failsafe)
+        self.params = standard_parameters(mission, vehicle_id, self.failsafe, options.controller)
         self._params_applied = -1
         """``params.version`` the failsafe settings were last derived from."""
         self.heard_ids = mission.graph.neighbours_heard_by(vehicle_id)
