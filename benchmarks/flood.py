@@ -208,7 +208,7 @@ def run(window_s: float, rate: float, cycles: int, workdir: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     """Command line (see the module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--window", type=float, default=6.0, help="wall seconds per window")
+    ap.add_argument("--window", type=float, default=5.0, help="wall seconds per window")
     ap.add_argument("--rate", type=float, default=2000.0, help="flood datagrams per second")
     ap.add_argument("--cycles", type=int, default=3, help="idle / one source / idle / 256 sources cycles")
     ap.add_argument("--json", type=Path, help="where to write the result")
