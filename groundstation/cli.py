@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, NoReturn
 
 import click
 
-from ffcommon.errors import FormflightError, MissionError
+from ffcommon.errors import FormflightError
 from ffcommon.mission import Mission, load_mission
 
 if TYPE_CHECKING:
@@ -99,6 +99,8 @@ def plan_mission(mission: Mission, phase: str, mode: str | None, say=_say):
     TrajectoryFileError when a plan does not fit a trajectory file."""
     from groundstation.planfiles import PlanFiles, encode_plan
     from groundstation.planner import FormationPhasePlanner, MissionPhasePlanner
+
+    from ffcommon.errors import MissionError
 
     for needed, table, present in (("formation", "formation_phase", mission.formation is not None),
                                    ("mission", "mission_phase", mission.mission_phase is not None)):
