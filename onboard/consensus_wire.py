@@ -46,13 +46,13 @@ HEADER = struct.Struct("<BBHIdqHH")
 SAMPLE_BODY = struct.Struct(f"<{N_VALUES}d")
 HEALTH_BODY = struct.Struct("<3d")
 _SAMPLE = struct.Struct(f"<BBHIdqHH{N_VALUES}d")
-"""Header and body of a ``ref``/``est`` payload in one struct (one call per payload each way)."""
-SAMPLE_SIZE: int = HEADER.size + SAMPLE_BODY.size
-"""Bytes in a ``ref``/``est`` payload (172)."""
 SAMPLE_VALUE_LIMIT = 1.0e4
 """Largest magnitude of any number of a sample (m, m/s, ... rad): 10 km is past any workspace, and a flown
 trajectory's derivatives and unwrapped yaw stay orders of magnitude below it; a neighbour that sends more is
 faulty, whatever its credentials."""
+"""Header and body of a ``ref``/``est`` payload in one struct (one call per payload each way)."""
+SAMPLE_SIZE: int = HEADER.size + SAMPLE_BODY.size
+"""Bytes in a ``ref``/``est`` payload (172)."""
 HEALTH_SIZE: int = HEADER.size + HEALTH_BODY.size
 """Bytes in a ``health`` payload (52)."""
 FLAG_CONVERGED: int = 0x1
@@ -221,9 +221,8 @@ def decode_sample(payload: bytes, expected_sender: int, now_s: float, max_age_s:
         bad = sum(1 for x in numbers if not math.isfinite(x))
         raise WireError("nan", f"{bad} of {N_VALUES} values are not finite")
     values = np.array(numbers)
-    peak = float(np.abs(values).max())
-    if peak > SAMPLE_VALUE_LIMIT:
-        raise WireError("range", f"a value of {peak:.3g} exceeds {SAMPLE_VALUE_LIMIT:g} in magnitude")
+    if np.abs(values).max() > SAMPLE_VALUE_LIMIT:
+        raise WireError("range", f"a value of {np.abs(values).max():.3g} exceeds {SAMPLE_VALUE_LIMIT:g} in magnitude")
     # position and yaw are views of one fresh array that nothing else holds
     return SampleMessage(k, sender, seq, ReferenceSample(time_s, values[:15].reshape(5, 3), values[15:]),
                          sent_ns, flags)
