@@ -225,13 +225,17 @@ class HilEndpoint:
                 if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
                     continue
                 raise
-            if st.peer is not None and addr != st.peer:
+            peer = st.peer
+            if peer is None:
+                k, n = decode(buf[:size])
+                if n:
+                    st.peer = addr  # the hello: bound for the run
+            elif addr == peer:
+                k, n = decode(buf[:size])
+            else:
                 st.refused += 1
                 continue
-            k, n = decode(buf[:size])
             if n:
-                if st.peer is None:
-                    st.peer = addr  # the hello: bound for the run
                 out.append((vid, rows[:k].tolist(), n))
         return out
 
