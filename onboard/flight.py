@@ -165,17 +165,22 @@ class FlightCore:
         so no known input reaches this; the one cause seen before, a ZeroDivisionError of the motor inversion
         at stopped rotors, is fixed in ``onboard.indi``.
         """
-        for attempt in range(2):
-            try:
-                if attempt:
-                    self.phases.events.append(f"controller restarted at t = {now:.3f} s ({problem})")
-                    self.controller.reset(meas)
-                u = self.controller.update(meas, ref)
-                if math.isfinite(sum(u.tolist())):  # NaN or inf in any of the four (a quarter of np.isfinite's cost)
-                    return u
-                problem = "commands not finite"
-            except Exception as exc:  # noqa: BLE001 — whatever the kernel raises, the vehicle must stay controlled
-                problem = type(exc).__name__
+        try:
+            u = self.controller.update(meas, ref)
+            if math.isfinite(sum(u.tolist())):  # NaN or inf in any of the four (a quarter of np.isfinite's cost)
+                return u
+            problem = "commands not finite"
+        except Exception as exc:  # noqa: BLE001 — whatever the kernel raises, the vehicle must stay controlled
+            problem = type(exc).__name__
+        self.phases.events.append(f"controller restarted at t = {now:.3f} s ({problem})")
+        try:
+            self.controller.reset(meas)
+            u = self.controller.update(meas, ref)
+            if math.isfinite(sum(u.tolist())):
+                return u
+            problem = "commands not finite"
+        except Exception as exc:  # noqa: BLE001
+            problem = type(exc).__name__
         self.phases.fault(now, f"controller failed at t = {now:.3f} s ({problem}), hover thrust")
         return normalised_command(np.full(4, self.mission.vehicle.hover_rotor_speed_rad_s), self.mission.vehicle)
 
