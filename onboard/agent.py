@@ -39,7 +39,7 @@ from onboard.gcs_server import GcsServer, ServerConfig, VehicleState
 from onboard.health import HealthMonitor, HealthStatus
 from onboard.indi import IndiController
 from onboard.observer import LeaderObserver
-from onboard.params import indi_gains, standard_parameters
+from onboard.params import standard_parameters
 from onboard.phases import CommandResult, FailsafeAction, FailsafeSettings, Phase, PhaseMachine
 from onboard.plan_check import plan_limits
 from onboard.smc import SmcController
@@ -335,11 +335,17 @@ class Agent:
         self.phases.failsafe = fs
         self.phases.climb_time_s = p.get("FF_CLIMB_TIME")
         # gains between two periods: the control law keeps no state that depends on them, and retune carries
-        # the filters' state across a new cut-off, so the command does not step (the table offers the IND_*
-        # gains only to an agent that flies INDI)
+        # the filters' state across a new cut-off, so the command does not step
+        from onboard.params import indi_gains, indi_parameter_names
+
         controller = self.controller
         if isinstance(controller, IndiController):
-            controller.retune(indi_gains(p, controller.gains))
+            if "IND_FILT_HZ" in p:
+                controller.retune(indi_gains(p, controller.gains))
+        else:  # the table offers INDI's gains, but this agent flies the SMC: refuse them rather than drop them
+            for name in indi_parameter_names():
+                if name in p:
+                    p.make_read_only(name)
 
     def _neighbours(self) -> dict[int, ReferenceSample]:
         """The neighbours' samples of the previous control step (lockstep-deterministic).

@@ -148,6 +148,11 @@ class ParamTable:
         """Current value."""
         return self._values[self.index_of(name)]
 
+    def make_read_only(self, name: str) -> None:
+        """Refuse every further PARAM_SET of ``name`` (it keeps its value and stays listed)."""
+        i = self.index_of(name)
+        self._specs[i] = replace(self._specs[i], read_only=True)
+
     def set(self, name: str, value: float) -> float:
         """Validate and store ``value``; returns the stored value.
 
@@ -184,6 +189,11 @@ def _gain_limits(value: float, key: str) -> tuple[float, float]:
     if key == "k_a":
         return 0.0, max(K_A_MAX, value)
     return value / GAIN_FACTOR, value * GAIN_FACTOR
+
+
+def indi_parameter_names() -> tuple[str, ...]:
+    """Names of the INDI parameters (:func:`standard_parameters` offers them when the agent flies INDI)."""
+    return tuple(f"IND_{label}_{axis}" for _, label, _ in INDI_GAINS for axis in "XYZ") + ("IND_FILT_HZ",)
 
 
 def indi_gains(table: ParamTable, gains: IndiGains) -> IndiGains:

@@ -31,7 +31,7 @@ from onboard.agent import Agent, AgentOptions
 from onboard.controllers import make_controller
 from onboard.errors import ParamError
 from onboard.indi import IndiController
-from onboard.params import standard_parameters
+from onboard.params import indi_parameter_names, standard_parameters
 from simlink.world import World
 from tests.onboard._agent_sitl import mission_copy
 
@@ -128,7 +128,10 @@ def test_gain_limits_are_a_band_around_the_missions_gains_and_only_offered_with_
     with pytest.raises(ParamError, match="outside"):
         table.set("IND_KV_Y", 1.0e4)
     smc = standard_parameters(mission, 1, controller="smc")
-    assert len(smc) > 0 and not any(spec.name.startswith("IND_") for spec in smc)
+    assert not any(name in smc for name in indi_parameter_names())
+    table.make_read_only("IND_KX_X")
+    with pytest.raises(ParamError, match="read-only"):
+        table.set("IND_KX_X", 40.0)
 
 
 def _hover_thrust(mission: Mission, gains_at: tuple[int, IndiGains] | None, steps: int) -> tuple[np.ndarray, float]:
