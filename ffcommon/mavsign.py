@@ -56,9 +56,7 @@ IFLAG_SIGNED = 0x01
 STX_V1 = 0xFE
 STX_V2 = 0xFD
 EPOCH_2015_UNIX_S = 1420070400
-TICKS_PER_S = 100_000
-"""Signing timestamps count 10 µs ticks."""
-NEW_STREAM_WINDOW = 60 * TICKS_PER_S
+NEW_STREAM_WINDOW = 60 * 100_000
 """A new stream may lag the local clock by at most one minute (10 µs units)."""
 MAX_STREAMS = 256
 """Streams remembered; only validly signed packets create one, so only key holders fill it."""
@@ -66,7 +64,7 @@ MAX_STREAMS = 256
 
 def signing_timestamp(unix_time_s: float) -> int:
     """The signing clock: 10 µs units since 2015-01-01 00:00 UTC, for a Unix time in seconds."""
-    return max(0, int((unix_time_s - EPOCH_2015_UNIX_S) * TICKS_PER_S))
+    return max(0, int((unix_time_s - EPOCH_2015_UNIX_S) * 100_000))
 
 
 def signing_key_path(keystore: Path, vehicle_id: int) -> Path:
@@ -186,16 +184,6 @@ def frame_ids(frame: bytes) -> tuple[int, int, int]:
     return frame[3], frame[4], frame[5]
 
 
-def is_heartbeat(frame: bytes) -> bool:
-    """Whether a MAVLink 2 frame carries a HEARTBEAT (message id 0)."""
-    return frame[7:10] == b"\0\0\0"
-
-
-def frame_timestamp(frame: bytes) -> int:
-    """The signing timestamp (10 µs ticks) of a signed MAVLink 2 frame."""
-    return int.from_bytes(frame[-12:-6], "little")
-
-
 def compute_signature(key: bytes, signed_part: bytes) -> bytes:
     """The 6-byte signature of ``signed_part`` (frame up to and including the timestamp)."""
     return hashlib.sha256(key + signed_part).digest()[:6]
@@ -296,11 +284,12 @@ class SignatureVerifier:
         if frame[5] == self.own_system_id:
             c.reflected += 1
             return Verdict.REFLECTED
-        timestamp = frame_timestamp(frame)
+        timestamp = int.from_bytes(frame[-12:-6], "little")
         stream = (frame[-13], frame[5], frame[6])
         last = c.streams.get(stream)
         stale = (timestamp <= last) if last is not None else (timestamp + NEW_STREAM_WINDOW < self.local_timestamp)
-        if stale and not is_heartbeat(frame):
+        heartbeat = frame[7:10] == b"\0\0\0"
+        if stale and not heartbeat:
             c.replayed += 1
             return Verdict.REPLAYED
         if not hmac.compare_digest(compute_signature(self._key, frame[:-6]), frame[-6:]):

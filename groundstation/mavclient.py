@@ -43,8 +43,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ffcommon import gcslink, mavftp
 from ffcommon.mavftp import FtpErrorCode, FtpMessage, Opcode
-from ffcommon.mavsign import (NEW_STREAM_WINDOW, TICKS_PER_S, LinkSigning, Verdict, frame_timestamp, is_heartbeat,
-                              signing_timestamp, split_frames)
+from ffcommon.mavsign import NEW_STREAM_WINDOW, LinkSigning, Verdict, signing_timestamp, split_frames
 from groundstation.errors import CommandRejected, LinkError, LinkTimeout, UploadError
 
 MAV_STATE_WORDS = {mavlink.MAV_STATE_UNINIT: "uninitialised", mavlink.MAV_STATE_BOOT: "booting",
@@ -290,9 +289,8 @@ class VehicleLink:
         t = self._telemetry
         if t.heartbeat_at_s > -math.inf:
             state = MAV_STATE_WORDS.get(t.system_status, f"state {t.system_status}")
-            warning = self.clock_warning()
             return f"{state} (last heartbeat {self._clock() - t.heartbeat_at_s:.1f} s ago)" + (
-                f"; {warning}" if warning else "")
+                f"; {self.clock_warning()}" if self.clock_warning() else "")
         where = f"udp {self.remote[0]}:{self.remote[1]}"
         counters = self.signing.verifier.counters if self.signing.verifier is not None else None
         if counters is not None and counters.rejected:
@@ -314,7 +312,7 @@ class VehicleLink:
         whose timestamp this link takes up, so the link works, but every other
         GCS on this computer (QGroundControl, MAVProxy) is refused until the clock is set.
         """
-        if self.vehicle_clock_ahead_s * TICKS_PER_S <= NEW_STREAM_WINDOW:
+        if self.vehicle_clock_ahead_s * 100_000 <= NEW_STREAM_WINDOW:
             return ""
         return (f"this computer's clock is {self.vehicle_clock_ahead_s:.0f} s behind vehicle {self.vehicle_id}'s "
                 f"signing clock: frames stamped from it are older than the vehicle's last timestamp and refused as "
@@ -340,9 +338,9 @@ class VehicleLink:
                     continue
                 if msg is None or msg.get_srcSystem() != self.vehicle_id:
                     continue
-                if self.signing.enabled and is_heartbeat(frame):
-                    ahead = frame_timestamp(frame) - signing_timestamp(self._wall())
-                    self.vehicle_clock_ahead_s = ahead / TICKS_PER_S
+                if frame[7:10] == b"\0\0\0" and self.signing.enabled:
+                    stamp = int.from_bytes(frame[-12:-6], "little")
+                    self.vehicle_clock_ahead_s = (stamp - signing_timestamp(self._wall())) / 100_000
                 self.frames_received += 1
                 self._log(frame)
                 self._dispatch(msg)

@@ -47,7 +47,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ffcommon import gcslink, mavftp, trajfile
 from ffcommon.errors import FormflightError, TrajectoryFileError
-from ffcommon.mavsign import LinkSigning, Verdict, is_heartbeat, next_frame
+from ffcommon.mavsign import LinkSigning, Verdict, next_frame
 from ffcommon.mission import Mission, load_mission
 from onboard.errors import GcsLinkError, ParamError
 from onboard.ftp_server import FtpServer
@@ -421,7 +421,7 @@ class GcsServer:
                 self._budget.charge(addr, now)
                 # a HEARTBEAT of a GCS or companion (never of another autopilot: two agents would answer each
                 # other for ever) signed with another key or stamped before our clock's window
-                if (verdict in (Verdict.BAD_SIGNATURE, Verdict.REPLAYED) and is_heartbeat(frame)
+                if (verdict in (Verdict.BAD_SIGNATURE, Verdict.REPLAYED) and frame[7:10] == b"\0\0\0"
                         and frame[6] != mavlink.MAV_COMP_ID_AUTOPILOT1):
                     self._note_mismatched(addr)
                 if i < n:
